@@ -1,0 +1,22 @@
+"""beerpong: learning robot throwing skills by policy search.
+
+The core distribution holds the protocols (:mod:`beerpong_core.protocols`),
+the DMP policy (:mod:`beerpong_core.dmp`), the rollout record
+(:mod:`beerpong_core.rollout`), the HDF5 store (:mod:`beerpong_core.store`),
+the plugin manager (:mod:`beerpong_core.plugins`, hooks in
+:mod:`beerpong_core.hookspecs`) and the ``bp`` command line.
+
+Importing this package is cheap: it never imports Drake.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("beerpong-core")
+except PackageNotFoundError:  # running from a source tree without install
+    __version__ = "0.0.0+unknown"
+
+from .errors import BeerpongError, ConfigError, PluginError, StoreError
+from .rollout import N_PARAMS, Bounce, Rollout
+
+__all__ = ["__version__", "Rollout", "Bounce", "N_PARAMS", "BeerpongError", "ConfigError", "PluginError", "StoreError"]

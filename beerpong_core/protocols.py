@@ -1,0 +1,162 @@
+"""The four protocols a plugin implements: Simulator, Policy, Learner, Scenario.
+
+They are :func:`typing.runtime_checkable` :class:`typing.Protocol` classes:
+a plugin needs no base class, only these methods and attributes.
+``isinstance(obj, Simulator)`` checks that the names exist; the conformance
+checks in :mod:`beerpong_core.testing` check behaviour.
+
+Units everywhere: metres, seconds, radians, world frame with ``z`` up and
+``y`` pointing from the robot to the cup.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from .rollout import Rollout
+
+__all__ = ["Simulator", "Policy", "Learner", "Scenario"]
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Maps a parameter vector to a joint-space trajectory.
+
+    Attributes
+    ----------
+    n_params:
+        Length of the parameter vector (15 for the paper's DMP).
+    joint_names:
+        Names of the joints the trajectory drives, in column order.
+    """
+
+    n_params: int
+    joint_names: tuple[str, ...]
+
+    def trajectory(self, params: np.ndarray, dt: float, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Integrate the policy.
+
+        ``params``: (n_params,) float.  Returns ``(t, q, qd, qdd)``: times
+        (n,) from 0 to ``duration`` inclusive at spacing ``dt`` (s), joint
+        positions (n, n_joints) rad, velocities rad/s and accelerations rad/s^2.
+        Raises :class:`ValueError` for parameters of the wrong shape or not finite.
+        """
+        ...
+
+
+@runtime_checkable
+class Simulator(Protocol):
+    """Simulates one throw.
+
+    Attributes
+    ----------
+    name:
+        The registered name (``"drake"``).
+    n_params:
+        Length of the parameter vector it accepts.
+    cup_range:
+        ``(low, high)``: the cup distances (m, along ``y``) the scene supports.
+    default_cup:
+        The cup distance used when the user gives none.
+    """
+
+    name: str
+    n_params: int
+    cup_range: tuple[float, float]
+    default_cup: float
+
+    def cup_position(self, distance: float) -> np.ndarray:
+        """The (3,) world position of the cup's bottom centre for a cup ``distance`` m from the robot."""
+        ...
+
+    def simulate(self, params: np.ndarray, cup_position: np.ndarray, *, record_trajectory: bool = False) -> Rollout:
+        """Simulate one episode of ``params`` (n_params,) with the cup at ``cup_position`` (3,).
+
+        Must be deterministic: equal inputs give an equal :class:`Rollout`.
+        Must not raise for parameters a learner may propose: non-finite or
+        mis-shaped parameters give a rollout with status
+        ``"invalid_parameters"`` and reward 0.  ``record_trajectory`` adds the
+        sampled ball trajectory (float32) to the rollout.
+        """
+        ...
+
+    def config(self) -> Mapping[str, Any]:
+        """The JSON-serialisable configuration that determines the physics.
+
+        Two simulators with equal configs give equal rollouts; the store keeps
+        it and a stable hash of it with every run.
+        """
+        ...
+
+    def initial_parameters(self, rng: np.random.Generator) -> np.ndarray:
+        """A random (n_params,) starting point (the paper's section 3.1.1 initialisation)."""
+        ...
+
+    def parameter_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Safe ``(low, high)`` bounds (n_params,) each, for learners that need a box."""
+        ...
+
+
+@runtime_checkable
+class Scenario(Protocol):
+    """Decides where the cup stands for each rollout.
+
+    ``cup_distance(k)`` is the cup distance (m) for rollout ``k`` (0-based,
+    counted over the whole run).  It must be a pure function of ``k`` and the
+    scenario's own configuration (seeded), so a run can be replayed.
+    """
+
+    name: str
+
+    def cup_distance(self, k: int) -> float:
+        ...
+
+    def config(self) -> Mapping[str, Any]:
+        """JSON-serialisable configuration, stored with the run."""
+        ...
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """A policy-search algorithm with an ask/tell interface.
+
+    Life cycle::
+
+        learner = LearnerClass(**hyperparameters)
+        learner.setup(n_params, bounds, initial, seed)
+        learner.warm_start(stored_rollouts)      # optional
+        while ...:
+            batch = learner.ask(cup_position)    # (n_batch, n_params)
+            rollouts = [simulate(p, cup) for p in batch]
+            learner.tell(rollouts)               # same order as asked
+
+    Hyperparameters are the keyword arguments of ``__init__`` and must be
+    declared in the class attribute ``hyperparameters`` (name -> type) so the
+    CLI's ``--set`` can validate them; learned state lives in attributes
+    ending in ``_`` (``theta_``, ``best_params_``), set by ``setup``.
+    """
+
+    name: str
+    hyperparameters: Mapping[str, type]
+
+    def setup(self, n_params: int, bounds: tuple[np.ndarray, np.ndarray], initial: np.ndarray, seed: int) -> None:
+        """Reset the learned state; ``initial`` (n_params,) is the first mean/guess."""
+        ...
+
+    def warm_start(self, rollouts: Sequence[Rollout]) -> None:
+        """Take stored rollouts (any cup position, any learner) as prior experience."""
+        ...
+
+    def ask(self, cup_position: np.ndarray) -> np.ndarray:
+        """Propose the next batch of parameters, (n_batch, n_params), for the cup at ``cup_position`` (3,)."""
+        ...
+
+    def tell(self, rollouts: Sequence[Rollout]) -> None:
+        """Observe the rollouts of the last ``ask``, in the same order."""
+        ...
+
+    def get_params(self) -> dict[str, Any]:
+        """The hyperparameters, as passed to ``__init__``."""
+        ...
