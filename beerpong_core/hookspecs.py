@@ -1,0 +1,111 @@
+"""The plugin hooks: the manual for plugin authors.
+
+beerpong finds plugins through the ``beerpong`` entry-point group.  A plugin
+is a module (named by its entry point) holding functions decorated with
+:data:`hookimpl`, each named after one hook below.  The built-in simulator,
+learners and scenarios are registered in exactly this way, so they are the
+worked examples.  A minimal third-party plugin::
+
+    # my_plugin.py
+    from beerpong_core.hookspecs import hookimpl
+
+    class MyLearner:
+        name = "mine"
+        hyperparameters = {"step": float}
+        ...
+
+    @hookimpl
+    def bp_register_learners(register):
+        register("mine", MyLearner, description="my learner")
+
+    # pyproject.toml
+    [project.entry-points.beerpong]
+    mine = "my_plugin"
+
+Every hook only *registers* things: it is called once when the plugin
+manager loads, gets a ``register`` callable (or the CLI group) and must not do
+expensive work (do not import Drake or build diagrams there; register a
+factory that does it on first use).  ``bp --help`` calls these hooks, and
+must stay fast.
+
+A hook implementation whose name is not one of these hooks is reported as an
+error when the plugins load (pluggy's ``check_pending``), so a misspelt hook
+never silently does nothing.  A plugin whose import fails is skipped with a
+warning naming it and the error; everything else keeps working.  Two plugins
+registering the same name under one hook is an error naming both.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import pluggy
+
+__all__ = ["hookspec", "hookimpl", "PROJECT", "Register"]
+
+#: pluggy project name and entry-point group.
+PROJECT = "beerpong"
+
+hookspec = pluggy.HookspecMarker(PROJECT)
+hookimpl = pluggy.HookimplMarker(PROJECT)
+
+#: ``register(name, factory, *, description="")``
+Register = Callable[..., None]
+
+
+@hookspec
+def bp_register_simulators(register: Register) -> None:
+    """Register simulators.
+
+    Call ``register(name, factory, description=...)`` once per simulator.
+    ``factory(**config)`` must return an object satisfying
+    :class:`beerpong_core.protocols.Simulator`; ``config`` holds
+    simulator-specific keyword options (the built-in ``drake`` simulator
+    takes the fields of ``DrakeSimConfig``).  The factory is called only when
+    a command needs the simulator, so it may import heavy dependencies.
+
+    The simulator must be deterministic (equal parameters and cup give equal
+    rollouts), must report a JSON-serialisable ``config()`` (the rollout
+    store hashes it to keep runs from different physics apart) and must never
+    raise for parameters a learner proposes: it returns a rollout with status
+    ``invalid_parameters`` instead.  Check a simulator with
+    :func:`beerpong_core.testing.check_simulator`.
+    """
+
+
+@hookspec
+def bp_register_learners(register: Register) -> None:
+    """Register learners (policy-search algorithms).
+
+    Call ``register(name, cls, description=...)`` once per learner.  ``cls``
+    is a class satisfying :class:`beerpong_core.protocols.Learner`:
+    hyperparameters are its ``__init__`` keyword arguments and are declared
+    in the class attribute ``hyperparameters`` (name -> type), which is how
+    ``bp learn --set key=value`` validates them; learned state lives in
+    attributes ending in ``_``.  Check a learner with
+    :func:`beerpong_core.testing.check_learner`.
+    """
+
+
+@hookspec
+def bp_register_scenarios(register: Register) -> None:
+    """Register scenarios (where the cup stands for each rollout).
+
+    Call ``register(name, factory, description=...)``.  ``factory(**options)``
+    returns an object satisfying :class:`beerpong_core.protocols.Scenario`;
+    the CLI passes ``cup`` (the default or ``--cup`` distance, m),
+    ``cup_range`` (the simulator's ``(low, high)``) and ``seed``; a factory
+    must accept and may ignore them (``**_``).
+    """
+
+
+@hookspec
+def bp_register_commands(cli: Any) -> None:
+    """Add commands to the ``bp`` command line.
+
+    ``cli`` is the root :class:`click.Group`; add commands or groups with
+    ``cli.add_command(...)`` or the ``@cli.command()`` decorator.  Keep the
+    command's module imports light: heavy imports belong inside the command
+    function, so ``bp --help`` stays fast.  The learners' distribution adds
+    the ``bp gp`` group this way.
+    """

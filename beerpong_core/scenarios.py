@@ -1,0 +1,69 @@
+"""The built-in scenarios, registered as a plugin like any other.
+
+* ``static``: the cup stays at one distance for the whole run.
+* ``shifting``: the paper's shifting cup (sections 1.3 and 3.2): a new cup
+  distance drawn from U[low, high] every ``every`` rollouts (10 by default),
+  seeded.  The first block uses the given ``cup`` when one is given, so a
+  shifting run can start where a static run stood.
+
+Both are pure functions of the rollout index: ``cup_distance(k)`` for any
+``k`` in any order gives the same answer, so a run can be replayed.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import ConfigError
+from .hookspecs import hookimpl
+
+__all__ = ["StaticScenario", "ShiftingScenario"]
+
+
+class StaticScenario:
+    name = "static"
+
+    def __init__(self, cup: float, **_: Any) -> None:
+        if cup is None or not np.isfinite(cup):
+            raise ConfigError(f"the static scenario needs a finite cup distance, got {cup!r}", "pass --cup METRES")
+        self.cup = float(cup)
+
+    def cup_distance(self, k: int) -> float:
+        return self.cup
+
+    def config(self) -> Mapping[str, Any]:
+        return {"cup": self.cup}
+
+
+class ShiftingScenario:
+    name = "shifting"
+
+    def __init__(self, cup: float | None = None, cup_range: tuple[float, float] = (2.0, 3.7), every: int = 10,
+                 seed: int = 0, first_cup: float | None = None, **_: Any) -> None:
+        low, high = (float(x) for x in cup_range)
+        if not (np.isfinite(low) and np.isfinite(high) and low <= high):
+            raise ConfigError(f"bad cup range {cup_range!r}", "give (low, high) with low <= high")
+        if int(every) < 1:
+            raise ConfigError(f"the cup must move every >= 1 rollouts, got {every}", "use every >= 1")
+        self.low, self.high, self.every, self.seed = low, high, int(every), int(seed)
+        self.first_cup = first_cup if first_cup is not None else cup
+
+    def cup_distance(self, k: int) -> float:
+        block = int(k) // self.every
+        if block == 0 and self.first_cup is not None:
+            return float(self.first_cup)
+        # one independent stream per block: the schedule does not depend on the order of queries
+        rng = np.random.default_rng([self.seed, block])
+        return float(rng.uniform(self.low, self.high))
+
+    def config(self) -> Mapping[str, Any]:
+        return {"low": self.low, "high": self.high, "every": self.every, "seed": self.seed,
+                "first_cup": self.first_cup}
+
+
+@hookimpl
+def bp_register_scenarios(register) -> None:
+    register("static", StaticScenario, description="the cup stays where it is")
+    register("shifting", ShiftingScenario, description="the paper's shifting cup: a new U[low, high] distance every N rollouts")

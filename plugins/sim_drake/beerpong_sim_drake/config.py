@@ -1,0 +1,118 @@
+"""Every number of the simulated scene, with where it comes from (see ``docs/scene.md``).
+
+The configuration is a frozen dataclass; :meth:`DrakeSimConfig.to_dict` is
+what the rollout store keeps (and hashes) with every run, so two runs with
+equal configs are comparable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["SurfaceConfig", "DrakeSimConfig"]
+
+
+@dataclass(frozen=True)
+class SurfaceConfig:
+    """Contact material of one scene surface against the ball.
+
+    ``restitution`` is the coefficient of restitution of a normal impact at
+    ``DrakeSimConfig.restitution_speed``; Hunt-Crossley dissipation makes
+    restitution fall slowly with impact speed (e ~ 1 - 2/3 d v).
+    """
+
+    restitution: float
+    friction: float
+
+
+@dataclass(frozen=True)
+class DrakeSimConfig:
+    # --- timing (the paper: 2 s episodes; SL ran at 2 ms, we control at 1 ms)
+    episode_duration: float = 2.0  # s
+    control_step: float = 0.001  # s, arm plant and controller step, DMP integration step
+    sample_step: float = 0.001  # s, ball trajectory sampling for the reward window and the record
+
+    # --- robot mounting: hanging from the ceiling, arm straight down at q = 0
+    base_height: float = 2.3  # m, base frame origin above the floor (our choice, see docs/scene.md)
+    # Positions of the three non-actuated... held joints (rad): base_yaw, shoulder_yaw, wrist_yaw, palm_yaw.
+    held_joints: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    # Start posture of the three active joints (shoulder_pitch, elbow, wrist_pitch), rad; the DMPs' y0.
+    start_posture: tuple[float, float, float] = (-0.3, 0.0, 0.3)
+    # DMP movement duration (s) and the DMP constants (the paper's defaults).
+    dmp_tau: float = 0.6
+    dmp_alpha_y: float = 25.0
+    dmp_beta_y: float = 25.0 / 4.0
+    dmp_alpha_x: float = 25.0 / 4.0
+    dmp_n_basis: int = 4
+    dmp_goal_filter: float | None = 12.5  # alpha_g of the smooth-start DMP (None: as printed), see beerpong_core.dmp
+
+    # --- controller: inverse-dynamics feed-forward + PD feedback (SL/robcom gains on the real WAM)
+    kp: tuple[float, ...] = (200.0, 300.0, 100.0, 100.0, 10.0, 10.0, 2.5)  # N m / rad
+    kd: tuple[float, ...] = (7.0, 15.0, 5.0, 2.5, 0.3, 0.3, 0.05)  # N m s / rad
+    joint_limit_margin: float = math.radians(5.0)  # rad, desired positions are clipped this far inside the limits
+
+    # --- ball and holder
+    ball_radius: float = 0.020  # m, ping-pong ball (40 mm)
+    ball_mass: float = 0.0027  # kg (2.7 g)
+    holder_offset: float = 0.08  # m, held ball centre from the palm frame along the tool axis
+    holder_mass: float = 0.05  # kg
+    # Release rule (the paper): released when ||a_ball - a_rack|| >= f_release / m_ball, where
+    # a_ball = g is the acceleration the ball would have if free (see arm_phase.py for both readings).
+    release_rule: str = "directional"  # "directional" (the loose-ball reading) or "norm" (the formula as printed)
+    release_acceleration: float = 3.0  # m/s^2 = f_release / m_ball (8 mN of grip for the 2.7 g ball)
+    # The holder's opening axis: along the palm's swing direction (world +y at q = 0), tilted up by this angle.
+    holder_opening_tilt: float = 0.0  # rad
+    air_drag: bool = False  # not modelled (the paper's SL simulator most likely ignored it)
+
+    # --- scene: table, cup, floor (wam-facts: fancy_gym's beerpong table and 16 oz cups)
+    table_top: float = 0.80  # m, height of the table surface
+    table_center_y: float = 2.8  # m
+    table_size: tuple[float, float] = (3.0, 3.0)  # m, x by y
+    table_thickness: float = 0.05  # m
+    cup_bottom_radius: float = 0.030  # m, inner radius at the bottom
+    cup_top_radius: float = 0.0475  # m, inner radius at the rim (9.5 cm across)
+    cup_height: float = 0.12  # m
+    cup_wall_thickness: float = 0.003  # m
+    cup_bottom_thickness: float = 0.004  # m
+    cup_segments: int = 16  # the cone wall is this many flat panels
+    cup_range: tuple[float, float] = (2.0, 3.7)  # m, cup distances (along y) the scene supports
+    default_cup: float = 2.8  # m
+
+    # --- contact (continuous plant, point contact, Hunt-Crossley)
+    restitution_speed: float = 4.0  # m/s, impact speed at which the restitutions below hold
+    contact_stiffness: float = 1.0e5  # N/m, point-contact stiffness of every surface
+    table: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.88, friction=0.25))
+    cup: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.30, friction=0.4))
+    floor: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.70, friction=0.5))
+    stiction_tolerance: float = 0.1  # m/s, regularised Coulomb friction (0.01 costs 1.5x the time for the same bounce)
+    integrator_accuracy: float = 1.0e-3
+    max_step: float = 0.001  # s, the ball can move at most a few mm per step: no tunnelling through the 3 mm cup wall
+
+    def __post_init__(self) -> None:
+        from beerpong_core.errors import ConfigError
+
+        if self.release_rule not in ("directional", "norm"):
+            raise ConfigError(f"unknown release_rule {self.release_rule!r}", "use 'directional' or 'norm'")
+        if self.release_rule == "norm" and not self.release_acceleration > 9.81:
+            raise ConfigError(
+                f"release_acceleration {self.release_acceleration} m/s^2 is at or below g: with the 'norm' rule "
+                "the ball would leave the holder at rest", "use a threshold above 9.81 m/s^2")
+        if not self.release_acceleration > 0:
+            raise ConfigError(f"release_acceleration must be positive, got {self.release_acceleration}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "DrakeSimConfig":
+        kwargs = dict(d)
+        for name in ("table", "cup", "floor"):
+            if isinstance(kwargs.get(name), dict):
+                kwargs[name] = SurfaceConfig(**kwargs[name])
+        for f in dataclasses.fields(cls):
+            if f.name in kwargs and isinstance(kwargs[f.name], list):
+                kwargs[f.name] = tuple(kwargs[f.name])
+        return cls(**kwargs)

@@ -1,0 +1,492 @@
+"""Tests of the HDF5 rollout store (beerpong_core.store) with real files.
+
+Includes crash tests: a real writer subprocess is SIGKILLed mid-run and the
+file must still hold every rollout the writer reported as flushed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from beerpong_core.errors import StoreError
+from beerpong_core.rollout import BODIES, STATUSES, Bounce, Rollout
+from beerpong_core.store import (
+    FORMAT,
+    SCHEMA_VERSION,
+    RolloutStore,
+    RunInfo,
+    _COLUMNS,
+    config_hash,
+    open_store,
+    repair,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Shared by this process and the writer subprocesses: rollout i is a pure function of i.
+ROLLOUT_SOURCE = """
+import numpy as np
+from beerpong_core.rollout import BODIES, STATUSES, Bounce, Rollout
+
+def make_rollout(i):
+    rng = np.random.default_rng(i)
+    bounces = tuple(
+        Bounce(0.1 * (j + 1), rng.normal(size=3), BODIES[(i + j) % len(BODIES)]) for j in range(i % 4)
+    )
+    trajectory = rng.normal(size=(10 * (i % 5), 4)).astype(np.float32) if i % 3 == 0 else None
+    return Rollout(
+        parameters=rng.normal(size=15),
+        cup_position=[0.0, 2.0 + 0.1 * (i % 3), 0.0],
+        reward=float(rng.random()),
+        status=sorted(STATUSES)[i % len(STATUSES)],
+        success=bool(i % 2),
+        bounces=bounces,
+        release_time=0.3 if i % 2 else float("nan"),
+        flags=("position_clipped",) * (i % 2),
+        ball_trajectory=trajectory,
+    )
+"""
+_ns: dict[str, Any] = {}
+exec(ROLLOUT_SOURCE, _ns)
+make_rollout = _ns["make_rollout"]
+
+RUN_KW: dict[str, Any] = dict(
+    learner="pi2",
+    learner_params={"n_samples": 10, "lambda": 0.5},
+    scenario="fixed-cup",
+    scenario_config={"cup": 2.1},
+    simulator="toy",
+    simulator_config={"dt": 0.001, "ball": {"radius": 0.02}},
+    seed=7,
+)
+
+# Writes rollouts 0, 1, 2, ... (argv: path, limit (-1 = forever), delay s), printing the count after each flush.
+WRITER_SOURCE = ROLLOUT_SOURCE + f"""
+import sys, time
+from beerpong_core.store import RolloutStore
+path, limit, delay = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+with RolloutStore.create_run(path, **{RUN_KW!r}) as run:
+    i = 0
+    while limit < 0 or i < limit:
+        run.append(make_rollout(i), iteration=i // 10, sample=i % 10)
+        i += 1
+        print(i, flush=True)
+        if delay:
+            time.sleep(delay)
+print("done", flush=True)
+"""
+
+
+def start_writer(path: Path, limit: int = -1, delay: float = 0.0) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    return subprocess.Popen(
+        [sys.executable, "-c", WRITER_SOURCE, str(path), str(limit), str(delay)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )
+
+
+def write_run(path: Path, rollouts: list[Rollout], **overrides: Any) -> str:
+    kw = {**RUN_KW, **overrides}
+    with RolloutStore.create_run(path, **kw) as run:
+        for i, r in enumerate(rollouts):
+            run.append(r, iteration=i // 4, sample=i % 4)
+        return run.run_id
+
+
+def assert_store_error(excinfo: pytest.ExceptionInfo[BaseException], *words: str) -> None:
+    err = excinfo.value
+    assert type(err) is StoreError
+    assert err.fix, "every StoreError names a fix"
+    text = str(err)
+    for w in words:
+        assert w in text, f"{w!r} not in {text!r}"
+
+
+# ------------------------------------------------------------- round trip
+f64 = st.floats(allow_nan=True, allow_infinity=True)
+vec3 = st.lists(f64, min_size=3, max_size=3)
+bounces = st.builds(Bounce, time=f64, position=vec3, body=st.sampled_from(BODIES))
+trajectories = st.one_of(
+    st.none(),
+    st.integers(0, 40).flatmap(
+        lambda k: arrays(np.float32, (k, 4), elements=st.floats(width=32, allow_nan=True, allow_infinity=True))
+    ),
+)
+
+
+@st.composite
+def rollout_lists(draw: st.DrawFn) -> tuple[int, list[Rollout]]:
+    n_params = draw(st.integers(1, 20))
+    rollouts = draw(st.lists(
+        st.builds(
+            Rollout,
+            parameters=st.lists(f64, min_size=n_params, max_size=n_params),
+            cup_position=vec3,
+            reward=f64,
+            status=st.sampled_from(sorted(STATUSES)),
+            success=st.booleans(),
+            delta=f64,
+            dist2_bottom=f64,
+            dist2_mid=f64,
+            dist2_top=f64,
+            bounces=st.lists(bounces, max_size=5).map(tuple),
+            release_time=f64,
+            release_position=vec3,
+            release_velocity=vec3,
+            final_position=vec3,
+            end_time=f64,
+            flags=st.lists(st.text(max_size=12), max_size=4).map(tuple),
+            ball_trajectory=trajectories,
+        ),
+        min_size=1, max_size=4,
+    ))
+    return n_params, rollouts
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rollout_lists())
+def test_any_rollout_round_trips(case: tuple[int, list[Rollout]]) -> None:
+    n_params, rollouts = case
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "s.h5"
+        write_run(path, rollouts, n_params=n_params)
+        with open_store(path) as store:
+            back = store.rollouts(with_trajectories=True)
+            assert back == rollouts
+            no_traj = store.rollouts()
+            assert no_traj == [r.replace(ball_trajectory=None) for r in rollouts]
+            a = store.arrays()
+        assert a["parameters"].shape == (len(rollouts), n_params)
+        np.testing.assert_array_equal(a["parameters"], np.array([r.parameters for r in rollouts]))
+        np.testing.assert_array_equal(a["d2"], [r.d2 for r in rollouts])
+        assert list(a["status"]) == [r.status for r in rollouts]
+        assert list(a["success"]) == [r.success for r in rollouts]
+        assert list(a["iteration"]) == [i // 4 for i in range(len(rollouts))]
+        assert list(a["sample"]) == [i % 4 for i in range(len(rollouts))]
+
+
+# ------------------------------------------------------- runs and filters
+def test_several_runs_and_filters(tmp_path: Path) -> None:
+    path = tmp_path / "runs.h5"
+    cfg_a, cfg_b = {"dt": 0.001}, {"dt": 0.002}
+    r = [make_rollout(i) for i in range(9)]  # cups 2.0, 2.1, 2.2, 2.0, ...
+    write_run(path, r[:6], learner="pi2", simulator_config=cfg_a)
+    write_run(path, r[6:8], learner="cma", simulator_config=cfg_b, seed=None, extra={"note": "x"})
+    write_run(path, r[8:], learner="pi2", simulator_config=cfg_b)
+    with open_store(path) as store:
+        infos = store.runs()
+        assert [i.run_id for i in infos] == ["run-0000", "run-0001", "run-0002"]
+        assert [i.n_rollouts for i in infos] == [6, 2, 1]
+        assert all(isinstance(i, RunInfo) and i.closed for i in infos)
+        m0, m1 = infos[0].metadata, infos[1].metadata
+        assert m0["learner"] == "pi2" and m0["learner_params"] == RUN_KW["learner_params"]
+        assert m0["scenario"] == "fixed-cup" and m0["scenario_config"] == {"cup": 2.1}
+        assert m0["simulator"] == "toy" and m0["simulator_config"] == cfg_a
+        assert m0["simulator_config_hash"] == config_hash(cfg_a)
+        assert m0["seed"] == 7 and "seed" not in m1
+        assert m1["extra"] == {"note": "x"} and m0["extra"] == {}
+        assert m0["schema_version"] == SCHEMA_VERSION and m0["n_params"] == 15
+        assert m0["start_time"].endswith("+00:00") and m0["host"] and m0["beerpong_version"]
+
+        assert store.rollouts() == [x.replace(ball_trajectory=None) for x in r]
+        assert store.rollouts(with_trajectories=True) == r
+        assert store.rollouts(run="run-0001", with_trajectories=True) == r[6:8]
+        assert store.rollouts(run=2, with_trajectories=True) == r[8:]
+        assert len(store.rollouts(run=["run-0000", 2])) == 7
+        assert len(store.rollouts(learner="pi2")) == 7
+        assert store.rollouts(learner="nobody") == []
+        assert len(store.rollouts(simulator_hash=config_hash(cfg_b))) == 3
+        assert len(store.rollouts(simulator_hash=config_hash(cfg_a)[:6])) == 6
+        cups = [x.cup_position[1] for x in r]
+        assert len(store.rollouts(cup=2.1)) == sum(abs(c - 2.1) < 1e-9 for c in cups)
+        assert len(store.rollouts(cup=2.1 + 5e-7)) == sum(abs(c - 2.1) < 1e-9 for c in cups)
+        assert len(store.rollouts(cup=(2.05, 2.25))) == sum(2.05 <= c <= 2.25 for c in cups)
+        assert len(store.rollouts(learner="pi2", cup=2.0, run=0)) == sum(abs(c - 2.0) < 1e-9 for c in cups[:6])
+
+        a = store.arrays(learner="pi2")
+        assert list(a["run"]) == [0] * 6 + [2]
+        assert list(a["index"]) == list(range(6)) + [0]
+        assert a["cup_position"].shape == (7, 3) and a["reward"].shape == (7,)
+        keys = {"parameters", "cup_position", "reward", "d2", "success", "status", "run", "iteration", "sample"}
+        assert set(a) >= keys
+        empty = store.arrays(learner="nobody")
+        assert empty["parameters"].shape == (0, 15) and empty["status"].shape == (0,)
+
+        with pytest.raises(StoreError) as exc:
+            store.rollouts(run="run-0042")
+        assert_store_error(exc, "run-0042", "run-0000, run-0001, run-0002")
+        with pytest.raises(StoreError) as exc:
+            store.arrays(run=7)
+        assert_store_error(exc, "run-0007")
+
+
+def test_append_to_existing_file_adds_a_run(tmp_path: Path) -> None:
+    path = tmp_path / "s.h5"
+    first = [make_rollout(i) for i in range(3)]
+    assert write_run(path, first) == "run-0000"
+    assert write_run(path, [make_rollout(10)], learner="cma") == "run-0001"
+    with open_store(path) as store:
+        assert [(i.run_id, i.n_rollouts) for i in store.runs()] == [("run-0000", 3), ("run-0001", 1)]
+        assert store.rollouts(run=0, with_trajectories=True) == first
+    with h5py.File(path, "r") as f:  # a closed store opens in any HDF5 reader
+        assert f.attrs["format"] == FORMAT and f.attrs["schema_version"] == SCHEMA_VERSION
+        for col in _COLUMNS:
+            ds = f["runs/run-0000"][col.name]
+            assert ds.attrs["units"] and ds.attrs["description"]
+            assert ds.maxshape[0] is None and ds.chunks is not None
+        assert f["runs/run-0000/trajectory"].compression == "gzip"
+        assert f["runs/run-0000/n_complete"][0] == 3
+
+
+def test_reader_in_the_writing_process(tmp_path: Path) -> None:
+    path = tmp_path / "s.h5"
+    with RolloutStore.create_run(path, **RUN_KW) as run:
+        with open_store(path) as store:
+            assert store.runs()[0].n_rollouts == 0
+            for i in range(3):
+                run.append(make_rollout(i), iteration=0, sample=i)
+                info = store.runs()[0]
+                assert info.n_rollouts == i + 1 and not info.closed
+            assert store.rollouts(with_trajectories=True) == [make_rollout(i) for i in range(3)]
+    with open_store(path) as store:
+        assert store.runs()[0].closed
+
+
+def test_config_hash_is_stable() -> None:
+    cfg = {"b": [1, 2], "a": 1}
+    assert config_hash(cfg) == hashlib.sha256(b'{"a":1,"b":[1,2]}').hexdigest()[:16]
+    assert config_hash({"a": 1, "b": [1, 2]}) == config_hash(cfg)
+    assert config_hash({"a": np.int64(1), "b": np.array([1, 2])}) == config_hash(cfg)
+    assert config_hash({"a": 2}) != config_hash(cfg)
+
+
+def test_format_doc_names_every_dataset_and_attribute() -> None:
+    doc = (REPO / "docs" / "store-format.md").read_text()
+    names = [c.name for c in _COLUMNS]
+    names += ["n_complete", "closed", "units", "description", "codes", "format", "schema_version"]
+    names += ["beerpong_version", "learner", "learner_params", "scenario", "scenario_config", "simulator",
+              "simulator_config", "simulator_config_hash", "seed", "start_time", "host", "extra", "n_params",
+              "writer_pid"]
+    missing = [n for n in names if f"`{n}`" not in doc]
+    assert not missing, f"docs/store-format.md does not describe {missing}"
+    assert f"SCHEMA_VERSION = {SCHEMA_VERSION}" in doc or f"schema version {SCHEMA_VERSION}" in doc.lower()
+
+
+# ---------------------------------------------------------------- crashes
+@pytest.mark.parametrize("kill_after", [20, 26, 33])
+def test_sigkilled_writer_leaves_every_reported_rollout(tmp_path: Path, kill_after: int) -> None:
+    path = tmp_path / "killed.h5"
+    proc = start_writer(path)
+    reported = 0
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        reported = int(line)
+        if reported >= kill_after:
+            break
+    proc.send_signal(signal.SIGKILL)  # the writer is mid-append by now
+    proc.wait(timeout=10)
+    assert reported >= kill_after, proc.stderr.read() if proc.stderr else ""
+
+    with open_store(path) as store:
+        (info,) = store.runs()
+        assert info.n_rollouts >= reported and not info.closed
+        back = store.rollouts(with_trajectories=True)
+        assert back == [make_rollout(i) for i in range(info.n_rollouts)]
+        assert list(store.arrays()["iteration"]) == [i // 10 for i in range(info.n_rollouts)]
+    n = info.n_rollouts
+
+    # A plain HDF5 reader refuses the file until its flags are cleared; so does a new writer.
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")
+    with pytest.raises(StoreError) as exc:
+        RolloutStore.create_run(path, **RUN_KW)
+    assert_store_error(exc, "killed", f"bp store repair {path}", "h5clear")
+
+    size = path.stat().st_size
+    assert repair(path) is True
+    assert path.stat().st_size >= size  # clearing flags must not truncate the file
+    assert repair(path) is False
+    with h5py.File(path, "r") as f:
+        assert f["runs/run-0000/n_complete"][0] == n
+    assert write_run(path, [make_rollout(100)]) == "run-0001"
+    with open_store(path) as store:
+        assert [i.n_rollouts for i in store.runs()] == [n, 1]
+        assert store.rollouts(run=0, with_trajectories=True) == [make_rollout(i) for i in range(n)]
+
+
+def test_writer_killed_before_swmr_needs_repair(tmp_path: Path) -> None:
+    """A kill while a run is being created (before SWMR mode) leaves flags even SWMR readers refuse."""
+    path = tmp_path / "half.h5"
+    write_run(path, [make_rollout(0), make_rollout(1)])
+    code = (
+        "import h5py, sys, time\n"
+        "f = h5py.File(sys.argv[1], 'r+', libver=('v110', 'latest'))\n"
+        "f['runs'].create_group('run-0001')\n"
+        "f.flush()\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    with pytest.raises(StoreError) as exc:
+        open_store(path, wait=0.2)
+    assert_store_error(exc, "open for writing", f"bp store repair {path}")
+    assert repair(path) is True
+    with open_store(path) as store:  # the half-created run (no n_complete) is skipped
+        assert [i.run_id for i in store.runs()] == ["run-0000"]
+        assert store.rollouts(with_trajectories=True) == [make_rollout(0), make_rollout(1)]
+    assert write_run(path, [make_rollout(2)]) == "run-0002"
+
+
+def test_reader_while_writing(tmp_path: Path) -> None:
+    path = tmp_path / "live.h5"
+    total = 120
+    proc = start_writer(path, limit=total, delay=0.003)
+    assert proc.stdout is not None
+    first = proc.stdout.readline()
+    assert first.strip() == "1", proc.stderr.read() if proc.stderr else ""
+    lines: list[str] = []
+    drain = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)  # type: ignore[arg-type]
+    drain.start()
+    expected = [make_rollout(i) for i in range(total)]
+
+    # A second writer and a repair are refused while the writer is alive.
+    with pytest.raises(StoreError) as exc:
+        RolloutStore.create_run(path, **RUN_KW)
+    assert_store_error(exc, "another process is writing")
+    with pytest.raises(StoreError) as exc:
+        repair(path)
+    assert_store_error(exc, "still writing")
+
+    counts = []
+    long_lived = open_store(path)
+    long_counts = []
+    while proc.poll() is None and len(counts) < 40:
+        with open_store(path) as store:
+            info = store.runs()[0]
+            back = store.rollouts(with_trajectories=True)
+            assert len(back) >= info.n_rollouts  # more may have completed in between: never fewer
+            assert back == expected[: len(back)]
+            counts.append(len(back))
+        long_counts.append(long_lived.runs()[0].n_rollouts)
+        time.sleep(0.01)
+    assert long_lived.rollouts(with_trajectories=True) == expected[: len(long_lived.rollouts())]
+    long_lived.close()
+    proc.wait(timeout=30)
+    drain.join(timeout=5)
+    assert proc.returncode == 0 and lines[-1].strip() == "done"
+
+    assert len(counts) >= 5
+    assert counts == sorted(counts) and counts[-1] > counts[0], counts
+    assert long_counts == sorted(long_counts) and long_counts[-1] > long_counts[0], long_counts
+    with open_store(path) as store:
+        (info,) = store.runs()
+        assert info.n_rollouts == total and info.closed
+        assert store.rollouts(with_trajectories=True) == expected
+
+
+# ------------------------------------------------------------- bad files
+def test_missing_path(tmp_path: Path) -> None:
+    with pytest.raises(StoreError) as exc:
+        open_store(tmp_path / "nope.h5")
+    assert_store_error(exc, "nope.h5", "does not exist")
+    with pytest.raises(StoreError) as exc:
+        open_store(tmp_path)
+    assert_store_error(exc, "not a file")
+    with pytest.raises(StoreError) as exc:
+        RolloutStore.create_run(tmp_path / "no" / "dir" / "s.h5", **RUN_KW)
+    assert_store_error(exc, "does not exist")
+
+
+def test_not_hdf5(tmp_path: Path) -> None:
+    text = tmp_path / "notes.h5"
+    text.write_text("just some text, not HDF5\n" * 100)
+    with pytest.raises(StoreError) as exc:
+        open_store(text)
+    assert_store_error(exc, "not an HDF5 file")
+    with pytest.raises(StoreError) as exc:
+        RolloutStore.create_run(text, **RUN_KW)
+    assert_store_error(exc, "not an HDF5 file")
+    assert text.read_text().startswith("just some text")
+    empty = tmp_path / "empty.h5"
+    empty.touch()
+    with pytest.raises(StoreError) as exc:
+        open_store(empty)
+    assert_store_error(exc, "empty")
+
+
+def test_hdf5_but_not_a_store(tmp_path: Path) -> None:
+    path = tmp_path / "other.h5"
+    with h5py.File(path, "w") as f:
+        f["data"] = np.arange(5)
+    before = path.read_bytes()
+    with pytest.raises(StoreError) as exc:
+        open_store(path)
+    assert_store_error(exc, "not a beerpong rollout store", "format='beerpong-rollouts'")
+    with pytest.raises(StoreError) as exc:
+        RolloutStore.create_run(path, **RUN_KW)
+    assert_store_error(exc, "not a beerpong rollout store")
+    assert path.read_bytes() == before  # never overwritten
+
+
+def test_newer_schema_version(tmp_path: Path) -> None:
+    path = tmp_path / "future.h5"
+    write_run(path, [make_rollout(0)])
+    with h5py.File(path, "r+") as f:
+        f["runs/run-0000"].attrs["schema_version"] = SCHEMA_VERSION + 1
+    with open_store(path) as store:
+        with pytest.raises(StoreError) as exc:
+            store.runs()
+        assert_store_error(exc, "run-0000", f"schema version {SCHEMA_VERSION + 1}", "upgrade beerpong-core")
+    with h5py.File(path, "r+") as f:
+        f.attrs["schema_version"] = SCHEMA_VERSION + 1
+    with pytest.raises(StoreError) as exc:
+        open_store(path)
+    assert_store_error(exc, f"schema version {SCHEMA_VERSION + 1}", "upgrade beerpong-core")
+    with pytest.raises(StoreError) as exc:
+        RolloutStore.create_run(path, **RUN_KW)
+    assert_store_error(exc, "upgrade beerpong-core")
+
+
+def test_parameter_length_mismatch(tmp_path: Path) -> None:
+    path = tmp_path / "s.h5"
+    with RolloutStore.create_run(path, **RUN_KW) as run:
+        run.append(make_rollout(0), iteration=0, sample=0)
+        with pytest.raises(StoreError) as exc:
+            run.append(make_rollout(1).replace(parameters=np.zeros(7)), iteration=0, sample=1)
+        assert_store_error(exc, "7 parameters", "stores 15", "n_params=7")
+        run.append(make_rollout(2), iteration=0, sample=2)
+    with open_store(path) as store:
+        assert store.rollouts(with_trajectories=True) == [make_rollout(0), make_rollout(2)]
+    with pytest.raises(StoreError) as exc:
+        run.append(make_rollout(3), iteration=0, sample=3)
+    assert_store_error(exc, "closed")
+
+
+def test_bad_metadata(tmp_path: Path) -> None:
+    path = tmp_path / "s.h5"
+    with pytest.raises(StoreError) as exc:
+        RolloutStore.create_run(path, **{**RUN_KW, "learner_params": {"f": object()}})
+    assert_store_error(exc, "learner_params", "JSON")
+    assert not path.exists()
+    with pytest.raises(StoreError) as exc:
+        RolloutStore.create_run(path, **{**RUN_KW, "seed": 2**70})
+    assert_store_error(exc, "seed")
