@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import click
 
@@ -210,6 +210,190 @@ def _validate_cli_params(params: Any, n: int):
         raise ConfigError(f"parameters {np.flatnonzero(~np.isfinite(arr)).tolist()} are not finite",
                           "replace NaN/inf with finite numbers")
     return arr
+
+
+# ------------------------------------------------------------------------------ learn
+def _default_out(learner: str) -> Path:
+    import datetime
+
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("bp-runs") / f"{learner}-{stamp}.h5"
+
+
+def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool) -> list:
+    """Rollouts of every run in ``paths``; refuses other simulator configurations unless ``allow_mixed``."""
+    from .store import open_store
+
+    rollouts = []
+    for path in paths:
+        with open_store(path) as store:
+            runs = store.runs()
+            if not runs:
+                raise ConfigError(f"warm-start file {path!r} holds no runs", "record rollouts first (bp learn --out FILE)")
+            for run in runs:
+                other = run.metadata.get("simulator_config_hash")
+                if other != sim_hash and not allow_mixed:
+                    raise ConfigError(
+                        f"warm-start file {path!r}, {run.run_id}, was recorded with a different simulator "
+                        f"configuration (hash {other}, this run uses {sim_hash})",
+                        "warm-start from data of the same simulator configuration, or pass --allow-mixed-sim "
+                        "if you know the difference does not matter")
+                rollouts.extend(store.rollouts(run=run.run_id))
+    return rollouts
+
+
+@cli.command("learn")
+@click.option("--plugin", "learner_name", required=True, help="Learner to run (bp plugins lists them): fd, power, osp, ...")
+@click.option("--scenario", "scenario_name", default="static", show_default=True, help="static, shifting, ...")
+@click.option("--cup", type=float, default=None, help="Cup distance (m); default: the simulator's default cup.")
+@click.option("--every", type=int, default=10, show_default=True, help="shifting: move the cup every N rollouts.")
+@click.option("--rollouts", "n_rollouts", type=int, default=None, help="Stop after N rollouts (default 100).")
+@click.option("--updates", "n_updates", type=int, default=None, help="Stop after N learner updates.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initial policy, the learner and the scenario.")
+@click.option("--out", type=click.Path(dir_okay=False), default=None,
+              help="HDF5 store for every rollout (appended to as a new run if it exists). Default: bp-runs/LEARNER-TIME.h5")
+@click.option("--set", "settings", multiple=True, metavar="KEY=VALUE", help="Learner hyperparameter (repeatable).")
+@click.option("--warm-start", "warm", multiple=True, type=click.Path(dir_okay=False),
+              help="Stored rollouts to start from (repeatable); same simulator configuration required.")
+@click.option("--allow-mixed-sim", is_flag=True, help="Accept warm-start data from other simulator configurations.")
+@click.option("--gp", "gp_model", type=click.Path(dir_okay=False), default=None,
+              help="osp: start from a GP fitted offline (bp gp fit --out MODEL.h5).")
+@click.option("--sim", "sim_name", default="drake", show_default=True, help="Registered simulator.")
+@click.option("--workers", type=int, default=1, show_default=True, help="Evaluate batches in N local processes.")
+@click.option("--trajectories", is_flag=True, help="Store the ball trajectory of every rollout.")
+@click.option("--json", "as_json", is_flag=True, help="Print the final summary as one JSON object.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: int, n_rollouts: int | None,
+              n_updates: int | None, seed: int, out: str | None, settings: tuple[str, ...], warm: tuple[str, ...],
+              allow_mixed_sim: bool, gp_model: str | None, sim_name: str, workers: int, trajectories: bool,
+              as_json: bool, quiet: bool) -> None:
+    """Learn a throw: run a learner against the simulator, storing every rollout as it finishes.
+
+    \b
+    Examples:
+      bp learn --plugin osp --cup 2.8 --rollouts 40
+      bp learn --plugin power --cup 2.8 --out datasets/my.h5 --set n_samples=10
+      bp learn --plugin osp --warm-start datasets/run42.h5 --cup 3.1 --rollouts 10
+      bp learn --plugin osp --scenario shifting --rollouts 100 --seed 3
+      bp learn --plugin fd --updates 20 --workers 2 --json --quiet
+    """
+    import numpy as np
+
+    from .executors import SimulatorSpec, make_executor
+    from .learning import parse_settings, run_learning
+    from .plugins import resolve
+    from .store import RolloutStore, config_hash
+
+    if n_rollouts is not None and n_updates is not None:
+        raise ConfigError("--rollouts and --updates both given", "use one of them")
+    if n_rollouts is None and n_updates is None:
+        n_rollouts = 100
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    reg = _registry()
+    learner_entry = reg.get("learners", learner_name)
+    learner_cls = resolve(learner_entry.factory)
+    declared = dict(getattr(learner_cls, "hyperparameters", {}))
+    hyper = parse_settings(settings, declared, f"learner {learner_name!r}")
+    learner = learner_cls(**hyper)
+    sim = make_simulator(sim_name)
+    cup_distance = sim.default_cup if cup is None else cup
+    sim.cup_position(cup_distance)  # validates the range
+    scenario = reg.get("scenarios", scenario_name).factory(cup=cup_distance, cup_range=tuple(sim.cup_range),
+                                                            seed=seed, every=every)
+    rng = np.random.default_rng(seed)
+    learner.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(rng), seed)
+    sim_hash = config_hash(sim.config())
+    if warm:
+        prior = load_warm_start(warm, sim_hash, allow_mixed_sim)
+        learner.warm_start(prior)
+        if not quiet:
+            click.echo(f"warm start: {len(prior)} rollouts from {len(warm)} file(s)", err=True)
+    if gp_model is not None:
+        if not hasattr(learner, "load_model"):
+            raise ConfigError(f"--gp is for learners with a GP model; {learner_name!r} has none", "drop --gp or use --plugin osp")
+        learner.load_model(gp_model)
+    out_path = Path(out) if out is not None else _default_out(learner_name)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    total = n_rollouts if n_rollouts is not None else n_updates * int(getattr(learner, "batch_size", 1))
+    spec = SimulatorSpec(sim_name)
+    executor = make_executor(spec, sim, workers)
+    state = {"best": 0.0, "last": 0.0, "succ": 0}
+    try:
+        with RolloutStore.create_run(out_path, learner=learner_name, learner_params=learner.get_params(),
+                                     scenario=scenario_name, scenario_config=dict(scenario.config()),
+                                     simulator=sim_name, simulator_config=dict(sim.config()), seed=seed,
+                                     n_params=sim.n_params,
+                                     extra={"warm_start": list(warm), "gp_model": gp_model, "workers": workers}) as writer:
+            run_id = writer.run_id
+            with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=None if not quiet else _Null(),
+                                   show_eta=True, show_pos=True,
+                                   item_show_func=lambda _: f"best {state['best']:.3f} last {state['last']:.3f} "
+                                                            f"successes {state['succ']}") as bar:
+                def on_rollout(k: int, r) -> None:
+                    state["best"] = max(state["best"], r.reward)
+                    state["last"] = r.reward
+                    state["succ"] += int(r.success)
+                    bar.update(1, r)
+
+                result = run_learning(sim, learner, scenario, n_rollouts=n_rollouts, n_updates=n_updates,
+                                      writer=writer, executor=executor, on_rollout=on_rollout,
+                                      record_trajectory=trajectories)
+    finally:
+        executor.close()
+    summary = {"learner": learner_name, "scenario": scenario_name, "cup": cup_distance, "seed": seed,
+               "out": str(out_path), "run": run_id, **result.summary()}
+    if as_json:
+        click.echo(json.dumps(summary))
+    else:
+        first = summary["first_success"]
+        click.echo(f"{summary['rollouts']} rollouts, {summary['updates']} updates in {summary['seconds']:.1f} s"
+                   f"{' (interrupted)' if result.interrupted else ''}")
+        click.echo(f"first success: {'rollout ' + str(first) if first else 'none'}; successes: {summary['successes']}")
+        click.echo(f"best reward {summary['best_reward']:.4f}; mean reward of the last 10: {summary['final_mean_reward']:.4f}")
+        click.echo(f"stored in {out_path} ({run_id})")
+    if result.interrupted:
+        raise SystemExit(130)
+
+
+class _Null:
+    def write(self, *_: Any) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return False
+
+
+# ------------------------------------------------------------------------------ store
+@cli.group("store")
+def store_group() -> None:
+    """Inspect and repair rollout stores (HDF5)."""
+
+
+@store_group.command("info")
+@click.argument("path", type=click.Path(dir_okay=False))
+def store_info(path: str) -> None:
+    """List the runs of a store with their learner, scenario, simulator hash and size."""
+    from .store import open_store
+
+    with open_store(path) as store:
+        for run in store.runs():
+            m = run.metadata
+            click.echo(f"{run.run_id}  {m.get('learner')}  {m.get('scenario')}  sim {m.get('simulator')} "
+                       f"{m.get('simulator_config_hash')}  {run.n_rollouts} rollouts  "
+                       f"{'closed' if run.closed else 'not closed (killed or still running)'}  {m.get('start_time')}")
+
+
+@store_group.command("repair")
+@click.argument("path", type=click.Path(dir_okay=False))
+def store_repair(path: str) -> None:
+    """Clear the SWMR flags a killed writer leaves, so plain h5py and HDFView open the file."""
+    from .store import repair
+
+    click.echo("repaired" if repair(path) else "nothing to repair")
 
 
 # ------------------------------------------------------------------------------- main

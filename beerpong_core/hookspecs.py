@@ -78,7 +78,9 @@ def bp_register_learners(register: Register) -> None:
     """Register learners (policy-search algorithms).
 
     Call ``register(name, cls, description=...)`` once per learner.  ``cls``
-    is a class satisfying :class:`beerpong_core.protocols.Learner`:
+    is a class satisfying :class:`beerpong_core.protocols.Learner`, or
+    ``beerpong_core.plugins.Lazy("package.module:Class")`` to defer importing
+    it until a command needs it:
     hyperparameters are its ``__init__`` keyword arguments and are declared
     in the class attribute ``hyperparameters`` (name -> type), which is how
     ``bp learn --set key=value`` validates them; learned state lives in

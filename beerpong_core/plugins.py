@@ -27,13 +27,47 @@ import pluggy
 from . import hookspecs
 from .errors import PluginError
 
-__all__ = ["PluginWarning", "Entry", "Registry", "get_plugin_manager", "get_registry", "reset"]
+__all__ = ["PluginWarning", "Entry", "Registry", "Lazy", "get_plugin_manager", "get_registry", "reset"]
 
 KINDS = ("simulators", "learners", "scenarios")
 
 
 class PluginWarning(UserWarning):
     """A plugin could not be loaded; the rest of beerpong works without it."""
+
+
+class Lazy:
+    """A class or factory named ``"package.module:Name"``, imported on first use.
+
+    Register ``Lazy("my_plugin.learner:MyLearner")`` instead of the class to
+    keep ``bp --help`` from importing the learner's dependencies.  Calling it
+    calls the class; :meth:`resolve` returns the class itself.
+    """
+
+    def __init__(self, target: str) -> None:
+        if ":" not in target:
+            raise ValueError(f"Lazy target must look like 'package.module:Name', got {target!r}")
+        self.target = target
+        self._obj: Any = None
+
+    def resolve(self) -> Any:
+        if self._obj is None:
+            import importlib
+
+            module, _, name = self.target.partition(":")
+            self._obj = getattr(importlib.import_module(module), name)
+        return self._obj
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self.resolve()(*args, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"Lazy({self.target!r})"
+
+
+def resolve(factory: Any) -> Any:
+    """The class behind a registered factory (unwraps :class:`Lazy`)."""
+    return factory.resolve() if isinstance(factory, Lazy) else factory
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,139 @@
+"""The learning loop: learner x simulator x scenario, every rollout stored as it finishes.
+
+::
+
+    result = run_learning(sim, learner, scenario, n_rollouts=100, writer=run_writer,
+                          executor=SerialExecutor(sim), on_rollout=print)
+
+Rollout ``k`` (0-based, over the whole run) is thrown at the scenario's cup
+for ``k``; a batch that straddles a cup move gives each rollout its own cup
+(the learner sees every rollout's cup in the records it is told).  The cup
+position passed to ``ask`` is the cup of the batch's first rollout: "the true
+position is always given to the robot before each rollout" (section 1.3).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .errors import ConfigError
+from .rollout import Rollout
+
+__all__ = ["LearnResult", "run_learning", "parse_settings"]
+
+
+@dataclass
+class LearnResult:
+    rollouts: list[Rollout] = field(default_factory=list)
+    n_updates: int = 0
+    seconds: float = 0.0
+    interrupted: bool = False
+
+    @property
+    def first_success(self) -> int | None:
+        """1-based index of the first successful rollout, or None."""
+        return next((i + 1 for i, r in enumerate(self.rollouts) if r.success), None)
+
+    def summary(self, last: int = 10) -> dict[str, Any]:
+        rewards = np.array([r.reward for r in self.rollouts])
+        return {
+            "rollouts": len(self.rollouts),
+            "updates": self.n_updates,
+            "successes": int(sum(r.success for r in self.rollouts)),
+            "first_success": self.first_success,
+            "best_reward": float(rewards.max()) if rewards.size else None,
+            "final_mean_reward": float(rewards[-last:].mean()) if rewards.size else None,
+            "seconds": round(self.seconds, 3),
+            "interrupted": self.interrupted,
+        }
+
+
+def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None, n_updates: int | None = None,
+                 writer=None, executor=None, on_rollout: Callable[[int, Rollout], None] | None = None,
+                 record_trajectory: bool = False) -> LearnResult:
+    """Run until ``n_rollouts`` rollouts or ``n_updates`` learner updates (whichever is given).
+
+    Every rollout is appended to ``writer`` (a store ``RunWriter``) the moment
+    its batch returns, before the learner is told, so an interruption at any
+    point leaves every finished rollout stored.  ``KeyboardInterrupt`` ends
+    the run cleanly with ``interrupted=True``.
+    """
+    if (n_rollouts is None) == (n_updates is None):
+        raise ConfigError("give exactly one of a number of rollouts or of updates", "use --rollouts N or --updates N")
+    limit = n_rollouts if n_rollouts is not None else n_updates
+    if limit is None or limit < 1:
+        raise ConfigError(f"the run length must be at least 1, got {limit}")
+    if executor is None:
+        from .executors import SerialExecutor
+
+        executor = SerialExecutor(simulator)
+    result = LearnResult()
+    t0 = time.perf_counter()
+    k = 0
+    try:
+        while True:
+            if n_rollouts is not None and k >= n_rollouts:
+                break
+            if n_updates is not None and result.n_updates >= n_updates:
+                break
+            asked = learner.ask(simulator.cup_position(scenario.cup_distance(k)))  # (n_batch, P)
+            # the last batch is cut to the requested number of rollouts (and then not told: the run is over)
+            batch = asked if n_rollouts is None else asked[: n_rollouts - k]
+            cups = np.array([simulator.cup_position(scenario.cup_distance(k + j)) for j in range(len(batch))])
+            rollouts = executor.map(batch, cups, record_trajectory)
+            for j, r in enumerate(rollouts):
+                if writer is not None:
+                    writer.append(r, iteration=result.n_updates, sample=j)
+                result.rollouts.append(r)
+                if on_rollout is not None:
+                    on_rollout(k + j, r)
+            k += len(rollouts)
+            if len(rollouts) == len(asked):
+                learner.tell(rollouts)
+                result.n_updates += 1
+    except KeyboardInterrupt:
+        result.interrupted = True
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+def _parse_value(key: str, text: str, kind: type) -> Any:
+    try:
+        if kind is bool:
+            low = text.strip().lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(text)
+        if kind is int:
+            return int(text)
+        if kind is float:
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError(text)
+            return value
+        return kind(text)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--set {key}={text}: expected a value of type {kind.__name__}",
+                          f"give {key} a {kind.__name__}, e.g. --set {key}={ {int: '10', float: '0.5', bool: 'true'}.get(kind, 'VALUE') }") from None
+
+
+def parse_settings(items: Sequence[str], declared: dict[str, type], owner: str) -> dict[str, Any]:
+    """``["key=value", ...]`` -> typed keyword arguments, validated against ``declared`` (name -> type)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r} is not of the form key=value", "write --set key=value")
+        if key not in declared:
+            known = ", ".join(f"{k} ({t.__name__})" for k, t in declared.items()) or "none"
+            raise ConfigError(f"{owner} has no hyperparameter {key!r}", f"use one of: {known}")
+        out[key] = _parse_value(key, value, declared[key])
+    return out

@@ -1,0 +1,27 @@
+"""The built-in learners (FD, PoWER, OSP), registered through the ``beerpong`` entry points.
+
+Importing this package is cheap: each learner module is imported when a
+command first needs it (:class:`beerpong_core.plugins.Lazy`).
+"""
+
+from __future__ import annotations
+
+from beerpong_core.hookspecs import hookimpl
+from beerpong_core.plugins import Lazy
+
+
+@hookimpl
+def bp_register_learners(register) -> None:
+    register("fd", Lazy("beerpong_learners.fd:FiniteDifferenceLearner"),
+             description="finite-difference gradient sampling (the paper's 2.2)")
+    register("power", Lazy("beerpong_learners.power:PowerLearner"),
+             description="PoWER: reward-weighted exploration, reuse of the best rollouts (2.3)")
+    register("osp", Lazy("beerpong_learners.osp:OneStepPilco"),
+             description="One Step PILCO: GP forward model of d2, SQP on the expected reward (2.4)")
+
+
+@hookimpl
+def bp_register_commands(cli) -> None:
+    from .gp_cli import gp_group
+
+    cli.add_command(gp_group)

@@ -1,0 +1,107 @@
+"""PoWER: Policy learning by Weighting Exploration with the Returns (sections 2.3 and 3.1.2).
+
+Each iteration samples ``n_samples`` (10) parameter vectors
+``theta + eps_j``, ``eps_j ~ N(0, s^2 I)`` with the paper's exploration
+``s = (1 - R) / 40`` (``R``: the mean reward of the last iteration; a floor
+``min_std`` keeps it from vanishing), and updates
+
+    theta <- theta + sum_j eps_j r_j / sum_j r_j
+
+over this iteration's samples and the reused best rollouts, with ``eps_j`` of
+a reused rollout taken relative to the current ``theta``.
+
+**The reuse rule.**  The paper reuses the best 5 % of past rollouts and
+reports that rollouts whose second bounce hit the cup's *outside* (high
+reward, no success) then stayed among the best and locked the algorithm;
+"a more elaborate reuse-rule incorporating the current reward" fixed it.
+Ours: a past rollout is reused only while its reward exceeds the current
+policy's reward ``R``, and it is weighted by the excess ``r_j - R`` instead of
+``r_j``.  A reused rollout therefore pulls ever less as the policy catches
+up with it and stops pulling once the policy is as good, so an
+outside-the-cup local optimum cannot hold the mean in place.  Only rollouts
+at the current cup position are reused (a reward earned for another cup says
+nothing about this one).  ``reuse_fraction`` (0.05) and ``min_reuse`` (1) set
+how many.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from beerpong_core.rollout import Rollout
+
+from .base import BaseLearner
+
+__all__ = ["PowerLearner", "power_update"]
+
+
+def power_update(theta: np.ndarray, samples: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``theta + sum_j (samples_j - theta) w_j / sum_j w_j``; unchanged if all weights are 0.
+
+    ``samples`` (n, d), ``weights`` (n,) >= 0.
+    """
+    total = float(np.sum(weights))
+    if not total > 0.0:
+        return theta.copy()
+    return theta + (weights @ (samples - theta)) / total
+
+
+class PowerLearner(BaseLearner):
+    name = "power"
+    hyperparameters: ClassVar = {"n_samples": int, "std_scale": float, "min_std": float,
+                                 "reuse_fraction": float, "min_reuse": int}
+
+    def __init__(self, n_samples: int = 10, std_scale: float = 1.0 / 40.0, min_std: float = 0.002,
+                 reuse_fraction: float = 0.05, min_reuse: int = 1) -> None:
+        self.n_samples = n_samples
+        self.std_scale = std_scale
+        self.min_std = min_std
+        self.reuse_fraction = reuse_fraction
+        self.min_reuse = min_reuse
+        self._check_positive(n_samples=n_samples, std_scale=std_scale, min_std=min_std)
+        if not 0.0 <= reuse_fraction <= 1.0 or min_reuse < 0:
+            from beerpong_core.errors import ConfigError
+
+            raise ConfigError(f"power: reuse_fraction must be in [0, 1] and min_reuse >= 0, got "
+                              f"{reuse_fraction!r}, {min_reuse!r}")
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.n_samples)
+
+    def _setup(self) -> None:
+        self.current_reward_ = 0.0
+
+    def exploration_std(self) -> float:
+        """``std_scale * (1 - R)`` (the paper: ``(1 - R) / 40``), at least ``min_std``."""
+        r = min(max(self.current_reward_, 0.0), 1.0)
+        return max(self.std_scale * (1.0 - r), self.min_std)
+
+    def _propose(self, cup_position: np.ndarray) -> np.ndarray:
+        eps = self.exploration_std() * self.rng_.standard_normal((int(self.n_samples), self.n_params_))
+        return self.clip(self.theta_ + eps)
+
+    def reused(self, cup_position: np.ndarray, exclude: list[Rollout]) -> list[Rollout]:
+        """The best past rollouts at this cup that beat the current reward (the reuse rule)."""
+        ids = {id(r) for r in exclude}
+        past = [r for r in self.history_ if id(r) not in ids and np.allclose(r.cup_position, cup_position)]
+        n = max(int(self.min_reuse), int(np.ceil(self.reuse_fraction * len(past)))) if past else 0
+        best = sorted(past, key=lambda r: r.reward, reverse=True)[:n]
+        return [r for r in best if r.reward > self.current_reward_]
+
+    def _update(self, rollouts: list[Rollout]) -> None:
+        if not rollouts:
+            return
+        cup = rollouts[-1].cup_position
+        current = [r for r in rollouts if np.allclose(r.cup_position, cup)]
+        samples = np.array([r.parameters for r in current])  # (n, n_params)
+        weights = np.array([r.reward for r in current])  # (n,)
+        reuse = self.reused(cup, rollouts)
+        if reuse:
+            samples = np.vstack([samples, [r.parameters for r in reuse]])
+            weights = np.concatenate([weights, [r.reward - self.current_reward_ for r in reuse]])
+        self.theta_ = self.clip(power_update(self.theta_, samples, np.maximum(weights, 0.0)))
+        self.current_reward_ = float(np.mean([r.reward for r in current]))
+        self.reused_ = reuse
