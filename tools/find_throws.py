@@ -64,10 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iters", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=JSON",
+                    help="simulator option, e.g. --set table_center_y=2.5")
     args = ap.parse_args(argv)
     from beerpong_sim_drake.simulator import DrakeWamSimulator
 
-    sim = DrakeWamSimulator()
+    sim = DrakeWamSimulator(**{k: json.loads(v) for k, v in (x.split("=", 1) for x in args.settings)})
     rng = np.random.default_rng(args.seed)
     found = []
     t0 = time.perf_counter()

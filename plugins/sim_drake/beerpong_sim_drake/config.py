@@ -69,7 +69,7 @@ class DrakeSimConfig:
 
     # --- scene: table, cup, floor (wam-facts: fancy_gym's beerpong table and 16 oz cups)
     table_top: float = 0.80  # m, height of the table surface
-    table_center_y: float = 2.8  # m
+    table_center_y: float = 2.5  # m, table spans y in [1.0, 4.0] (see docs/scene.md: 2.8 left the 2.0 m cup unreachable)
     table_size: tuple[float, float] = (3.0, 3.0)  # m, x by y
     table_thickness: float = 0.05  # m
     cup_bottom_radius: float = 0.030  # m, inner radius at the bottom

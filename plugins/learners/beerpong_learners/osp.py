@@ -1,0 +1,208 @@
+"""One Step PILCO (the paper's sections 2.4 and 3.1.3).
+
+A GP forward model ``theta -> d2`` (y of the second bounce), then the next
+parameters by SQP (scipy SLSQP) on the analytic expected saturating reward
+plus the exploration bonus, ``J = F(mu, var) + kappa^2 V[r]``
+(:mod:`beerpong_learners.osp_objective`), within the simulator's safe
+bounds, from ``n_starts`` starts around the best observed parameters.
+
+The model is independent of the target: every rollout, at any cup, from any
+learner (warm start), is a data point for every other cup.  The target is the
+cup's distance (``cup_position[1]``) given before each rollout; under the
+shifting scenario the new target is used from the first rollout after the move.
+
+**What d2 is for rollouts without a second bounce** (the model's data,
+:func:`model_target`):
+
+* two or more bounces: the second bounce's y, wherever it was (table, cup,
+  floor): a real, continuous function of the parameters;
+* released but fewer than two bounces when the episode ended: the ball's last
+  y.  It continues the real d2 (the ball was still on its way) instead of
+  jumping, so the GP's smoothness is not misled;
+* never released, invalid parameters, solver failure, or a planned solution
+  discarded as unsafe: ``d2 = 0`` (the paper's choice for discarded
+  solutions), the robot's own position, far from every cup (>= 2 m), so the
+  expected reward there is ~0 and OSP does not go back.
+
+**Noise schedule** (section 3.1.3): the GP noise std grows with the data,
+``noise_min + (noise_max - noise_min) min(1, n / noise_ramp)``: with one or
+two points a large noise would wash them out; with many it keeps the model
+from over-fitting the discontinuities (rim hits).
+**Hyperparameter refits** (the paper's future work): the signal variance and
+length-scales are re-fitted by maximum marginal likelihood (log-normal prior
+on the length-scales) every ``refit_every`` rollouts, warm-started from the
+previous values; between refits only the data change.
+**Starts and safety**: ``theta_best`` is the data point whose d2 is closest to
+the current target; starts are ``theta_best`` and ``theta_best + N(0,
+start_var I)`` (the paper's N(0, 0.035 I), read as a covariance).  SQP works
+in the simulator's safe bounds intersected with a box of half-width
+``trust_region`` (rad) around ``theta_best`` (our addition: without it the
+exploration bonus drives the solver to the far corners of the bounds, where
+the model knows nothing, and every solution is then discarded).  A solution
+farther than ``max_distance`` from every data point is discarded and, as in
+the paper, recorded in the model with ``d2 = 0`` (not executed); if every
+start is discarded, planning is repeated (up to ``max_replans``), then the
+learner falls back to ``theta_best`` plus a small perturbation.  A planned
+point within ``min_step`` of a known one is nudged by ``N(0, min_step^2 I)``:
+the simulator is deterministic, so a repeat would teach the model nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar, Sequence
+
+import numpy as np
+
+from beerpong_core.rollout import Rollout
+
+from .base import BaseLearner
+from .gp import GaussianProcess
+from .osp_objective import plan
+
+__all__ = ["OneStepPilco", "model_target"]
+
+
+def model_target(r: Rollout) -> float:
+    """The d2 the forward model learns from a rollout (see the module docstring)."""
+    if r.status in ("invalid_parameters", "solver_failed", "no_release") or not r.released:
+        return 0.0
+    if r.n_bounces >= 2:
+        return float(r.d2)
+    y = float(r.final_position[1])
+    return y if math.isfinite(y) else 0.0
+
+
+class OneStepPilco(BaseLearner):
+    name = "osp"
+    hyperparameters: ClassVar = {
+        "b": float, "kappa": float, "n_starts": int, "start_var": float, "max_distance": float,
+        "noise_min": float, "noise_max": float, "noise_ramp": int, "refit_every": int, "n_restarts": int,
+        "max_replans": int, "log_scale": bool, "length_scale_prior": float, "trust_region": float,
+        "min_step": float,
+    }
+
+    def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
+                 max_distance: float = 1.0, noise_min: float = 0.005, noise_max: float = 0.03,
+                 noise_ramp: int = 50, refit_every: int = 5, n_restarts: int = 2, max_replans: int = 3,
+                 log_scale: bool = True, length_scale_prior: float = 0.5, trust_region: float = 0.25,
+                 min_step: float = 0.01) -> None:
+        self.b = b
+        self.kappa = kappa
+        self.n_starts = n_starts
+        self.start_var = start_var
+        self.max_distance = max_distance
+        self.noise_min = noise_min
+        self.noise_max = noise_max
+        self.noise_ramp = noise_ramp
+        self.refit_every = refit_every
+        self.n_restarts = n_restarts
+        self.max_replans = max_replans
+        self.log_scale = log_scale
+        self.length_scale_prior = length_scale_prior
+        self.trust_region = trust_region
+        self.min_step = min_step
+        self._check_positive(trust_region=trust_region, b=b, n_starts=n_starts, start_var=start_var, max_distance=max_distance,
+                             noise_min=noise_min, noise_max=noise_max, noise_ramp=noise_ramp,
+                             refit_every=refit_every, length_scale_prior=length_scale_prior)
+
+    batch_size = 1
+
+    # ------------------------------------------------------------------ state
+    def _setup(self) -> None:
+        self.X_ = np.empty((0, self.n_params_))  # (n, n_params) model inputs
+        self.y_ = np.empty(0)  # (n,) model targets (d2, m)
+        self.discarded_: list[np.ndarray] = []
+        self.gp_: GaussianProcess | None = None
+        self._since_refit = 0
+        self.last_plan_ = None
+        self._loaded_gp: GaussianProcess | None = None
+
+    def _add(self, thetas: np.ndarray, targets: np.ndarray) -> None:
+        self.X_ = np.vstack([self.X_, np.atleast_2d(thetas)])
+        self.y_ = np.concatenate([self.y_, np.atleast_1d(targets)])
+        self._since_refit += len(np.atleast_1d(targets))
+
+    def warm_start(self, rollouts: Sequence[Rollout]) -> None:
+        super().warm_start(rollouts)
+        good = [r for r in rollouts if r.parameters.shape == (self.n_params_,) and np.all(np.isfinite(r.parameters))]
+        if good:
+            self._add(np.array([r.parameters for r in good]), np.array([model_target(r) for r in good]))
+            self._since_refit = self.refit_every  # refit on the first proposal
+
+    def load_model(self, path: str) -> None:
+        """Start from a GP fitted offline (``bp gp fit --out``): its data and hyperparameters."""
+        from beerpong_core.errors import ConfigError
+
+        try:
+            gp = GaussianProcess.load(path)
+        except (OSError, KeyError, ValueError) as exc:
+            raise ConfigError(f"{path!r} is not a beerpong GP model file: {exc}",
+                              "create one with `bp gp fit STORE.h5 --out MODEL.h5`") from None
+        if gp.X_ is None or gp.X_.shape[1] != self.n_params_:
+            raise ConfigError(f"the GP in {path!r} has {None if gp.X_ is None else gp.X_.shape[1]} inputs, "
+                              f"this simulator {self.n_params_}", "fit the model on data of this simulator")
+        self._add(gp.X_, gp.y_)
+        self._loaded_gp = gp
+
+    def noise_std(self) -> float:
+        frac = min(1.0, len(self.y_) / float(self.noise_ramp))
+        return self.noise_min + (self.noise_max - self.noise_min) * frac
+
+    def _fit(self) -> GaussianProcess:
+        noise_var = self.noise_std() ** 2
+        if self.gp_ is None:
+            prior = (math.log(self.length_scale_prior), 1.0)
+            self.gp_ = self._loaded_gp or GaussianProcess(
+                n_restarts=self.n_restarts, fixed_noise=noise_var, length_scale_prior=prior,
+                random_state=int(self.rng_.integers(2**31)))
+            self.gp_.fixed_noise = noise_var
+            self.gp_.fit(self.X_, self.y_, optimize=len(self.y_) >= 3)
+            self._since_refit = 0
+            return self.gp_
+        self.gp_.fixed_noise = noise_var
+        if self._since_refit >= self.refit_every and len(self.y_) >= 3:
+            self.gp_.fit(self.X_, self.y_, optimize=True, n_restarts=0)
+            self._since_refit = 0
+        else:
+            self.gp_.set_data(self.X_, self.y_)
+        return self.gp_
+
+    def best_for(self, target: float) -> np.ndarray:
+        """The observed parameters whose d2 came closest to ``target`` (``theta_`` if none)."""
+        if not len(self.y_):
+            return self.theta_
+        return self.X_[int(np.argmin(np.abs(self.y_ - target)))]
+
+    # ----------------------------------------------------------------- ask/tell
+    def _propose(self, cup_position: np.ndarray) -> np.ndarray:
+        target = float(cup_position[1])
+        if len(self.y_) == 0:  # nothing known yet: the initial guess
+            return self.theta_[None, :]
+        for _ in range(self.max_replans + 1):
+            gp = self._fit()
+            best = self.best_for(target)
+            std = math.sqrt(self.start_var)
+            starts = np.vstack([best, best + std * self.rng_.standard_normal((int(self.n_starts) - 1, self.n_params_))])
+            # the SQP box: the safe bounds, intersected with a trust region around theta_best
+            low = np.maximum(self.low_, best - self.trust_region)
+            high = np.minimum(self.high_, best + self.trust_region)
+            result = plan(gp, target, self.b, self.kappa, starts, (low, high),
+                          max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale)
+            self.last_plan_ = result
+            if result.theta is not None:
+                theta = np.asarray(result.theta)
+                # a repeat of a known point teaches a deterministic simulator nothing: nudge it
+                if np.min(np.linalg.norm(self.X_ - theta, axis=1)) < self.min_step:
+                    theta = self.clip(theta + self.min_step * self.rng_.standard_normal(self.n_params_))
+                self.theta_ = theta
+                return self.theta_[None, :]
+            # the paper: too-distant solutions are not executed but enter the model with d2 = 0
+            for cand in result.candidates:
+                self.discarded_.append(np.asarray(cand.theta))
+                self._add(np.asarray(cand.theta), 0.0)
+        best = self.best_for(target)
+        return self.clip(best + 0.01 * self.rng_.standard_normal(self.n_params_))[None, :]
+
+    def _update(self, rollouts: list[Rollout]) -> None:
+        self._add(np.array([r.parameters for r in rollouts]), np.array([model_target(r) for r in rollouts]))

@@ -1,0 +1,41 @@
+"""Shared fixtures.
+
+``drake_sim`` builds ONE real Drake simulator per test session (building the
+two diagrams costs about a second); tests that use it must not depend on the
+order in which other tests used it (every rollout resets all state, which
+``test_sim_drake.py`` checks).
+
+This file must not import pydrake at module level: the non-Drake test files
+have to run on a machine without it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def drake_sim():
+    """The real ``DrakeWamSimulator`` with the default configuration, diagrams built once."""
+    pytest.importorskip("pydrake")
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    sim = DrakeWamSimulator()
+    # build both phases now, so the first test that uses them is not charged for it
+    sim.arm
+    sim.ball
+    return sim
+
+
+@pytest.fixture
+def subprocess_env():
+    """Environment for running ``python -m beerpong_core.cli`` / ``bp`` as a subprocess."""
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return env
