@@ -23,7 +23,7 @@ the ball with it.  Two readings of what the holder can exert are implemented
   ``f_release`` in any direction; release at the first step where
   ``||g - a_rack|| >= f_release / m_ball``.  At rest the left side is ``|g|``,
   so the threshold must exceed 9.81 m/s^2.  Measured with the paper's
-  initialisation (``tools/release_scan.py``): every throw releases in the
+  initialisation (``tools/release_scan.py``): throws release in the
   first 1-55 ms of the movement, at under 1 m/s, because a DMP's
   acceleration peaks as it starts; no throw reaches the far half of the table.
 * ``"directional"`` (default), "the ball lies loosely in the end-effector":

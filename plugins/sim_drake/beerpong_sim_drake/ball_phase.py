@@ -103,7 +103,9 @@ class BallPhase:
         self.context = self.simulator.get_mutable_context()
         self.plant_context = plant.GetMyMutableContextFromRoot(self.context)
         self._query_port = plant.get_geometry_query_input_port()
-        self._sg_context = scene_graph.GetMyContextFromRoot(self.context)
+        # a context of its own for naming bounces: queries never touch the simulation's state
+        self._query_root = self.diagram.CreateDefaultContext()
+        self._query_context = plant.GetMyMutableContextFromRoot(self._query_root)
 
     # ------------------------------------------------------------------ scene
     def _dissipation(self, surface: SurfaceConfig) -> float:
@@ -207,16 +209,18 @@ class BallPhase:
 
     # ------------------------------------------------------------------ run
     def _settled(self, p: np.ndarray, v: np.ndarray, cup_position: np.ndarray) -> bool:
-        """Whether the ball can no longer reach or leave the cup (cheap, from the state alone)."""
+        """Whether the ball can no longer enter or leave the cup (from its state alone)."""
         cfg = self.config
         speed = float(np.linalg.norm(v))
         if self.cup.contains(p, cup_position, cfg.ball_radius):
             # inside, and too slow to climb over the rim
             return speed**2 / (2 * 9.81) < (cfg.cup_height - (p[2] - cup_position[2]))
-        on_table = abs(p[0]) <= cfg.table_size[0] / 2 and abs(p[1] - cfg.table_center_y) <= cfg.table_size[1] / 2
-        if on_table and p[2] <= cfg.table_top + cfg.ball_radius + 0.002 and speed < 0.05:
-            return True  # at rest on the table
-        return p[2] < cfg.table_top - 0.05  # fell off the table; it cannot reach the cup any more
+        if p[2] < cfg.table_top - 0.05:
+            return True  # fell off the table; it cannot reach the cup any more
+        # outside the cup and moving away from its axis: only friction acts sideways, so it never comes back
+        rel = p[:2] - cup_position[:2]
+        outside = float(np.hypot(*rel)) > cfg.cup_top_radius + 2 * cfg.cup_wall_thickness + cfg.ball_radius
+        return outside and float(rel @ v[:2]) >= 0.0
 
     def _set_ball(self, t: float, p: np.ndarray, rot: RotationMatrix, v: np.ndarray, w: np.ndarray) -> None:
         self.context.SetTime(t)
@@ -254,19 +258,32 @@ class BallPhase:
                 if t >= t_end - 1e-12:
                     break
             try:
-                t, p, rot, v, w, dense = self._integrate_zone(t, p, rot, v, w, cup_position, t_end, bounces)
+                t, p, rot, v, w, dense = self._integrate_zone(t, p, rot, v, w, cup_position, t_end, denses)
             except RuntimeError:
                 failed = True
                 break
             denses.append(dense)
-            bounces = self._bounces(denses, cup_position)
-            if self._settled(p, v, cup_position) and (
-                    len(bounces) >= 2 and t >= bounces[1].time + REWARD_WINDOW_AFTER
-                    or np.linalg.norm(v) < 0.05):
+            if self._decided(denses, t, p, v, cup_position):
                 break
+        bounces = self._bounces(denses, cup_position)
         return self._result(t0, t, p, flights, denses, bounces, cup_position, failed)
 
-    def _integrate_zone(self, t, p, rot, v, w, cup_position, t_end, bounces):
+    def _decided(self, denses: list, t: float, p: np.ndarray, v: np.ndarray, cup_position: np.ndarray) -> bool:
+        """Whether nothing the rollout's record depends on can change any more.
+
+        The reward is fixed once the window after the second bounce has
+        passed.  Success is still open only if the first bounce was on the
+        table and the second in or on the cup; then the run goes on until the
+        ball has settled (in the cup, or out of reach).  With fewer than two
+        bounces, only a ball at rest ends the run early.
+        """
+        bounces = self._bounces(denses, cup_position)
+        if len(bounces) < 2 or t < bounces[1].time + REWARD_WINDOW_AFTER:
+            return len(bounces) < 2 and self._settled(p, v, cup_position) and float(np.linalg.norm(v)) < 0.05
+        open_success = bounces[0].body == "table" and bounces[1].body.startswith("cup")
+        return not open_success or self._settled(p, v, cup_position)
+
+    def _integrate_zone(self, t, p, rot, v, w, cup_position, t_end, previous):
         """Drake integration from inside a zone until the ball leaves every zone, settles, or the episode ends."""
         cfg = self.config
         self._set_ball(t, p, rot, v, w)
@@ -283,20 +300,12 @@ class BallPhase:
                 p, rot, v, w = self._ball_state()
                 if not self._in_zone(p[None, :], cup_position)[0]:
                     break
-                if self._settled(p, v, cup_position) and float(np.linalg.norm(v)) < 0.05:
+                if self._decided(previous + [integrator.get_dense_output()], self.context.get_time(), p, v,
+                                 cup_position):
                     break
-                if self._settled(p, v, cup_position):
-                    # settled (in the cup or fallen off): stop once the reward window is behind us
-                    done = self._bounces(self._partial(integrator), cup_position, count_only=True)
-                    if done[0] >= 2 and self.context.get_time() >= done[1] + REWARD_WINDOW_AFTER:
-                        break
         finally:
             dense = integrator.StopDenseIntegration()
         return self.context.get_time(), p, rot, v, w, dense
-
-    @staticmethod
-    def _partial(integrator):
-        return [integrator.get_dense_output()]
 
     # ------------------------------------------------------- post-processing
     def _ball_rows(self) -> tuple[slice, slice]:
@@ -324,8 +333,8 @@ class BallPhase:
                 runs.append((int(k), int(k)))
         return times, p, runs
 
-    def _bounces(self, denses: list, cup_position: np.ndarray, count_only: bool = False):
-        """All bounces in the dense outputs so far (or, with ``count_only``, (count, time of the 2nd))."""
+    def _bounces(self, denses: list, cup_position: np.ndarray) -> list[Bounce]:
+        """All bounces in the dense outputs so far, in order."""
         events: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, first position, middle position)
         last_end = -np.inf
         for dense in denses:
@@ -338,15 +347,14 @@ class BallPhase:
                     continue  # the same contact, continued across two zone integrations
                 events.append((float(times[a]), p[a], p[(a + b + 1) // 2]))
                 last_end = times[b + 1]
-        if count_only:
-            return len(events), events[1][0] if len(events) >= 2 else math.inf
         return [Bounce(time=tm, position=pa, body=self._body_of_contact(pm, cup_position)) for tm, pa, pm in events]
 
     def _body_of_contact(self, p_ball: np.ndarray, cup_position: np.ndarray) -> str:
         """Name the body the ball touches at position ``p_ball`` with a SceneGraph query."""
-        plant, pctx = self.plant, self.plant_context
-        plant.SetFreeBodyPose(pctx, self.ball, RigidTransform(p_ball))
-        query = self._query_port.Eval(pctx)
+        plant, qctx = self.plant, self._query_context
+        plant.SetFreeBodyPose(qctx, self.ball, RigidTransform(p_ball))
+        self.cup_joint.set_translation(qctx, float(cup_position[1]))
+        query = self._query_port.Eval(qctx)
         best, depth = "other", -1.0
         for pen in query.ComputePointPairPenetration():
             other = pen.id_B if pen.id_A == self._ball_geometry else pen.id_A

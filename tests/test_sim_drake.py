@@ -1,0 +1,435 @@
+"""Tests of the real Drake simulator (beerpong_sim_drake): physics, release rule, bounces, reward, determinism.
+
+One simulator is built per session (``drake_sim`` in conftest.py); every
+rollout resets all its state, so these tests may run in any order.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pydrake")
+
+import numpy as np  # noqa: E402
+
+from beerpong_core.errors import ConfigError  # noqa: E402
+from beerpong_core.protocols import Simulator  # noqa: E402
+from beerpong_core.reward import paper_reward  # noqa: E402
+from beerpong_core.rollout import N_PARAMS, Rollout  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+KNOWN_GOOD = Path(os.environ.get("BEERPONG_KNOWN_GOOD", REPO / "datasets" / "known_good.json"))
+G = 9.81
+CUP = 2.8
+
+
+def init(sim, seed: int) -> np.ndarray:
+    return sim.initial_parameters(np.random.default_rng(seed))
+
+
+def grid_times(traj: np.ndarray, step: float) -> np.ndarray:
+    """The float64 sample times of a recorded (float32) trajectory: multiples of the sample step."""
+    return np.rint(traj[:, 0].astype(np.float64) / step) * step
+
+
+def drop(sim, position, velocity, cup_position, duration):
+    return sim.ball.run(0.0, np.asarray(position, float), np.asarray(velocity, float), np.zeros(3),
+                        np.asarray(cup_position, float), duration)
+
+
+# ------------------------------------------------------------------ protocol
+def test_protocol_conformance_and_rollout_shape(drake_sim):
+    sim = drake_sim
+    assert isinstance(sim, Simulator)
+    assert sim.name == "drake" and sim.n_params == N_PARAMS
+    lo, hi = sim.cup_range
+    assert lo < sim.default_cup < hi
+    r = sim.simulate(init(sim, 0), sim.cup_position(sim.default_cup))
+    assert isinstance(r, Rollout)
+    assert r.parameters.shape == (15,) and r.cup_position.shape == (3,)
+    assert r.status in ("ok", "joint_limit") and 0.0 <= r.reward <= 1.0
+    assert r.ball_trajectory is None  # only recorded when asked
+    cfg = sim.config()
+    assert json.loads(json.dumps(cfg)) == json.loads(json.dumps(type(sim.sim_config).from_dict(cfg).to_dict()))
+    blo, bhi = sim.parameter_bounds()
+    assert blo.shape == bhi.shape == (15,) and np.all(blo < bhi)
+    draws = np.array([init(sim, s) for s in range(50)])
+    assert np.all((draws >= blo) & (draws <= bhi))
+
+
+def test_registered_factory_builds_the_drake_simulator():
+    from beerpong_core.plugins import get_registry
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    entry = get_registry().simulators["drake"]
+    assert entry.distribution.replace("_", "-") == "beerpong-sim-drake"
+    sim = entry.factory(default_cup=3.0)  # lazy: builds no diagram
+    assert isinstance(sim, DrakeWamSimulator) and sim.default_cup == 3.0
+
+
+# --------------------------------------------------------------- determinism
+def test_deterministic_in_process(drake_sim):
+    sim = drake_sim
+    cup = sim.cup_position(CUP)
+    p = init(sim, 3)
+    a = sim.simulate(p, cup, record_trajectory=True)
+    # other work in between must leave no state behind
+    sim.simulate(init(sim, 4), sim.cup_position(3.3))
+    drop(sim, [0.0, 2.0, 1.2], [0.0, 0.0, -1.0], cup, 0.3)
+    b = sim.simulate(p.copy(), cup.copy(), record_trajectory=True)
+    assert a == b
+    assert a.to_dict() == b.to_dict()
+
+
+SUBPROCESS_ROLLOUT = """
+import json, sys
+import numpy as np
+from beerpong_sim_drake.simulator import DrakeWamSimulator
+sim = DrakeWamSimulator()
+p = sim.initial_parameters(np.random.default_rng(int(sys.argv[1])))
+r = sim.simulate(p, sim.cup_position(float(sys.argv[2])), record_trajectory=True)
+print(json.dumps(r.to_dict()))
+"""
+
+
+def test_deterministic_across_processes(drake_sim, subprocess_env):
+    sim = drake_sim
+    here = sim.simulate(init(sim, 3), sim.cup_position(CUP), record_trajectory=True)
+    out = subprocess.run([sys.executable, "-c", SUBPROCESS_ROLLOUT, "3", str(CUP)], capture_output=True, text=True,
+                         env=subprocess_env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    there = json.loads(out.stdout)
+    assert there == json.loads(json.dumps(here.to_dict()))  # bit-identical floats survive JSON
+    assert Rollout.from_dict(there) == here
+
+
+# ------------------------------------------------------------------- flight
+SEEDS = range(16)
+
+
+@pytest.fixture(scope="module")
+def init_rollouts(drake_sim):
+    """Rollouts (with trajectories) of the paper's initialisation, seeds 0..15, at the 2.8 m cup.
+
+    Tests pick the throws they need from these by outcome rather than by a hard-coded seed, so a change of
+    the scene (the table moved, say) does not silently turn a test of a miss into a test of nothing."""
+    cup = drake_sim.cup_position(CUP)
+    return {s: drake_sim.simulate(init(drake_sim, s), cup, record_trajectory=True) for s in SEEDS}
+
+
+def test_ball_is_a_projectile_between_release_and_first_bounce(drake_sim, init_rollouts):
+    sim = drake_sim
+    candidates = [r for r in init_rollouts.values()
+                  if r.released and r.n_bounces >= 1 and r.bounces[0].time - r.release_time > 0.15]
+    assert candidates, "no initial throw flies 0.15 s before its first bounce"
+    for r in candidates[:3]:
+        t1 = r.bounces[0].time
+        traj = r.ball_trajectory
+        t = grid_times(traj, sim.sim_config.sample_step)
+        assert t[0] == pytest.approx(r.release_time, abs=1e-9)  # the record starts at release
+        np.testing.assert_allclose(traj[0, 1:], r.release_position, atol=1e-6)
+        sel = (t >= r.release_time) & (t <= t1 - 0.005)
+        assert sel.sum() > 100
+        ts, pos = t[sel], traj[sel, 1:].astype(np.float64)
+        cz = np.polyfit(ts - ts[0], pos[:, 2], 2)
+        assert 2 * cz[0] == pytest.approx(-G, abs=0.05)
+        assert cz[1] == pytest.approx(r.release_velocity[2], abs=0.01)
+        cy = np.polyfit(ts - ts[0], pos[:, 1], 2)
+        assert abs(2 * cy[0]) < 0.05  # no horizontal acceleration: y is linear in t
+        line = np.polyfit(ts, pos[:, 1], 1)
+        assert np.abs(np.polyval(line, ts) - pos[:, 1]).max() < 1e-4
+        assert line[0] == pytest.approx(r.release_velocity[1], abs=0.01)
+        assert np.ptp(pos[:, 0]) < 1e-4
+        # and it is the release state's parabola (closed form, float32 record)
+        dt = ts - r.release_time
+        exact = r.release_position + dt[:, None] * r.release_velocity + 0.5 * dt[:, None] ** 2 * np.array([0, 0, -G])
+        assert np.abs(exact - pos).max() < 1e-4
+
+
+# ------------------------------------------------------------------ release
+def _state_log(arm):
+    """The arm diagram's logged plant states: ``ArmResult`` exposes no states or opening axes, so we read
+    Drake's VectorLogSink of the plant state (public Drake API) from the arm's context."""
+    from pydrake.systems.primitives import VectorLogSink
+
+    n = arm.plant.num_positions()
+    sinks = [s for s in arm.diagram.GetSystems()
+             if isinstance(s, VectorLogSink) and s.get_input_port().size() == 2 * n]
+    assert len(sinks) == 1, "expected exactly one logger of the arm plant's state"
+    log = sinks[0].FindLog(arm.context)
+    return log.sample_times(), log.data()
+
+
+@pytest.mark.parametrize("seed", [0, 3, 5])
+def test_release_happens_by_the_criterion(drake_sim, seed):
+    sim = drake_sim
+    arm = sim.arm
+    cfg = sim.sim_config
+    h = cfg.control_step
+    thr = cfg.release_acceleration
+    assert cfg.release_rule == "directional"
+    t, q_d, v_d, a_d, flags = sim.desired_trajectory(init(sim, seed))
+    res = arm.run(t, q_d, v_d, a_d, t_stop=sim.settle_time(t, v_d, a_d))
+    assert res.released
+    k = res.release_index
+    assert res.release_time == pytest.approx(k * h, abs=1e-12)
+    assert res.rack_acceleration.shape == (k + 1, 3)
+    times, data = _state_log(arm)
+    n = arm.plant.num_positions()
+    assert times[0] == pytest.approx(h) and data.shape[1] >= k + 1  # the log holds t = h, 2h, ... (>= k + 1)
+    # holder poses of the *simulated* motion: the start posture at k = 0, then the logged states
+    q = np.vstack([q_d[:1], data[:n].T])
+    pos, axes = arm.holder_poses(q)
+    np.testing.assert_allclose(np.linalg.norm(axes, axis=1), 1.0, atol=1e-12)
+    padded = np.vstack([pos[:1], pos])
+    acc = (padded[2:] - 2.0 * padded[1:-1] + padded[:-2]) / h**2
+    np.testing.assert_allclose(res.rack_acceleration, acc[: k + 1], rtol=0, atol=1e-9)
+    margin = arm.release_margin(res.rack_acceleration, axes[: k + 1])
+    # the directional reading: the free ball's acceleration relative to the rack, along the opening
+    np.testing.assert_allclose(margin, np.einsum("ij,ij->i", np.array([0, 0, -G]) - res.rack_acceleration,
+                                                 axes[: k + 1]), atol=1e-12)
+    assert margin[k] >= thr
+    assert np.all(margin[:k] < thr)
+    # the ball starts free with the holder's state at step k
+    np.testing.assert_allclose(res.position, pos[k], atol=1e-12)
+    np.testing.assert_allclose(res.velocity, (pos[k + 1] - pos[k - 1]) / (2 * h), atol=0.05)
+    # and simulate() uses exactly this release
+    r = sim.simulate(init(sim, seed), sim.cup_position(CUP))
+    assert r.release_time == res.release_time
+    np.testing.assert_array_equal(r.release_position, res.position)
+    np.testing.assert_array_equal(r.release_velocity, res.velocity)
+
+
+def test_the_desired_trajectory_is_not_the_simulated_one(drake_sim):
+    """Why the release test needs the logged states: the tracked motion lags the DMP."""
+    sim = drake_sim
+    t, q_d, v_d, a_d, _ = sim.desired_trajectory(init(sim, 3))
+    res = sim.arm.run(t, q_d, v_d, a_d, t_stop=sim.settle_time(t, v_d, a_d))
+    k = res.release_index
+    _, data = _state_log(sim.arm)
+    q_sim = data[:3, :k].T
+    assert np.abs(q_sim - q_d[1:k + 1]).max() > 1e-4
+
+
+def test_norm_release_rule_releases_at_first_step_above_threshold():
+    pytest.importorskip("pydrake")
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    sim = DrakeWamSimulator(release_rule="norm", release_acceleration=12.0)
+    arm = sim.arm
+    t, q_d, v_d, a_d, _ = sim.desired_trajectory(init(sim, 3))
+    res = arm.run(t, q_d, v_d, a_d, t_stop=sim.settle_time(t, v_d, a_d))
+    assert res.released
+    k = res.release_index
+    _, data = _state_log(arm)
+    _, axes = arm.holder_poses(np.vstack([q_d[:1], data[:3].T]))
+    margin = arm.release_margin(res.rack_acceleration, axes[: k + 1])
+    np.testing.assert_allclose(margin, np.linalg.norm(np.array([0, 0, -G]) - res.rack_acceleration, axis=1))
+    assert margin[k] >= 12.0 and np.all(margin[:k] < 12.0)
+    assert margin[0] == pytest.approx(G, abs=1e-6)  # at rest: |g|
+
+
+def test_arm_at_rest_never_releases(drake_sim):
+    sim = drake_sim
+    p = np.concatenate([sim.sim_config.start_posture, np.zeros(12)])
+    r = sim.simulate(p, sim.cup_position(CUP))
+    assert r.status == "no_release" and r.reward == 0.0 and not r.released and not r.success
+
+
+# ------------------------------------------------------------------ contact
+def test_restitution_of_a_vertical_drop_on_the_table(drake_sim):
+    sim = drake_sim
+    cfg = sim.sim_config
+    v_ref = cfg.restitution_speed
+    z_contact = cfg.table_top + cfg.ball_radius
+    height = 0.1
+    v0 = math.sqrt(v_ref**2 - 2 * G * height)  # reaches the table at exactly v_ref
+    ball = drop(sim, [1.0, 2.0, z_contact + height], [0.0, 0.0, -v0], sim.cup_position(cfg.cup_range[1]), 0.6)
+    assert not ball.solver_failed
+    assert len(ball.bounces) == 1 and ball.bounces[0].body == "table"
+    b = ball.bounces[0]
+    assert b.time == pytest.approx(height / v_ref * 2 / (1 + v0 / v_ref), abs=2e-3)  # (v0 + v_ref) / 2 * t = h
+    assert b.position[2] == pytest.approx(z_contact, abs=2e-3)
+    # the rebound: a parabola from 5 ms after contact to before the apex
+    sel = (ball.times > b.time + 0.005) & (ball.times < b.time + 0.3)
+    ts, zs = ball.times[sel], ball.positions[sel, 2]
+    c = np.polyfit(ts, zs, 2)
+    assert 2 * c[0] == pytest.approx(-G, abs=0.05)
+    vz, z = 2 * c[0] * ts[0] + c[1], np.polyval(c, ts[0])
+    v_out = math.sqrt(vz**2 + 2 * G * (z - z_contact))  # speed when leaving the contact height
+    e = v_out / v_ref
+    assert e == pytest.approx(cfg.table.restitution, abs=0.05), f"restitution {e:.3f}"
+    assert np.ptp(ball.positions[:, :2], axis=0).max() < 1e-6  # a vertical drop stays vertical
+
+
+def test_drop_on_table_logs_a_table_bounce(drake_sim):
+    sim = drake_sim
+    ball = drop(sim, [0.5, 2.0, 1.2], [0.0, 0.0, 0.0], sim.cup_position(3.7), 0.6)
+    assert ball.bounces and ball.bounces[0].body == "table"
+    assert ball.bounces[0].time == pytest.approx(math.sqrt(2 * (1.2 - 0.82) / G), abs=2e-3)
+    assert all(b.body == "table" for b in ball.bounces)
+    assert not ball.in_cup
+
+
+def test_drop_into_the_cup_lands_on_the_cup_bottom(drake_sim):
+    sim = drake_sim
+    cfg = sim.sim_config
+    cup = sim.cup_position(CUP)
+    ball = drop(sim, cup + [0.0, 0.0, 0.3], [0.0, 0.0, -1.0], cup, 1.0)
+    assert ball.bounces[0].body == "cup_bottom"
+    np.testing.assert_allclose(ball.bounces[0].position, cup + [0, 0, cfg.ball_radius], atol=2e-3)
+    # the analytic time to fall 0.3 - r at 1 m/s start
+    d = 0.3 - cfg.ball_radius
+    t_hit = (-1.0 + math.sqrt(1.0 + 2 * G * d)) / G
+    assert ball.bounces[0].time == pytest.approx(t_hit, abs=2e-3)
+    assert {b.body for b in ball.bounces} <= {"cup_bottom", "cup_wall"}
+    assert ball.in_cup
+    assert ball.end_time < 1.0  # stops once the ball can no longer leave the cup
+
+
+def test_drop_beside_the_table_lands_on_the_floor(drake_sim):
+    sim = drake_sim
+    cfg = sim.sim_config
+    x = cfg.table_size[0] / 2 + 0.5
+    ball = drop(sim, [x, 2.8, 0.5], [0.0, 0.0, 0.0], sim.cup_position(CUP), 1.0)
+    assert ball.bounces and ball.bounces[0].body == "floor"
+    assert ball.bounces[0].position[2] == pytest.approx(cfg.ball_radius, abs=2e-3)
+    assert ball.bounces[0].time == pytest.approx(math.sqrt(2 * (0.5 - cfg.ball_radius) / G), abs=2e-3)
+
+
+# ------------------------------------------------------------------- reward
+def test_reward_of_a_miss_follows_the_paper_formula(drake_sim, init_rollouts):
+    sim = drake_sim
+    cup = sim.cup_position(CUP)
+    misses = [r for r in init_rollouts.values() if r.n_bounces >= 2 and not r.success]
+    assert len(misses) >= 3, "expected several initial throws to miss with two or more bounces"
+    for r in misses:
+        assert r.status in ("ok", "joint_limit")
+        traj = r.ball_trajectory
+        terms = paper_reward(grid_times(traj, sim.sim_config.sample_step), traj[:, 1:].astype(np.float64),
+                             r.bounces, cup, sim.cup)
+        assert r.reward == pytest.approx(terms.reward, rel=1e-5, abs=1e-12)
+        assert r.delta == pytest.approx(terms.delta, rel=1e-5)
+        assert (r.dist2_bottom, r.dist2_mid, r.dist2_top) == pytest.approx(
+            (terms.dist2_bottom, terms.dist2_mid, terms.dist2_top), rel=1e-5)
+        assert r.reward == pytest.approx(math.exp(-10 * r.delta))
+        assert r.d2 == r.bounces[1].position[1]
+        # the episode ran past the reward window of the second bounce
+        assert r.end_time >= r.bounces[1].time + 0.004
+    # and throws with fewer than two bounces score 0 with NaN terms
+    for r in init_rollouts.values():
+        if r.n_bounces < 2:
+            assert r.reward == 0.0 and math.isnan(r.delta)
+
+
+def test_reward_is_the_same_with_and_without_the_recorded_trajectory(drake_sim):
+    sim = drake_sim
+    cup = sim.cup_position(CUP)
+    a = sim.simulate(init(sim, 6), cup)
+    b = sim.simulate(init(sim, 6), cup, record_trajectory=True)
+    assert a == b.replace(ball_trajectory=None)
+
+
+# ----------------------------------------------------------- invalid inputs
+@pytest.mark.parametrize("params", [
+    pytest.param(np.r_[np.nan, np.zeros(14)], id="nan"),
+    pytest.param(np.r_[np.zeros(14), np.inf], id="inf"),
+    pytest.param(np.zeros(14), id="short"),
+    pytest.param(np.zeros((3, 5)), id="2d"),
+    pytest.param(["a"] * 15, id="strings"),
+    pytest.param(None, id="none"),
+])
+def test_invalid_parameters_give_an_invalid_rollout(drake_sim, params):
+    sim = drake_sim
+    r = sim.simulate(params, sim.cup_position(CUP))
+    assert r.status == "invalid_parameters"
+    assert r.reward == 0.0 and not r.success and r.n_bounces == 0 and not r.released
+    assert r.parameters.shape == (15,)
+    assert Rollout.from_dict(json.loads(json.dumps(r.to_dict()))) == r
+
+
+@pytest.mark.parametrize("distance", [math.nan, math.inf, -math.inf, 99.0, -1.0, 1.99, 3.71])
+def test_cup_distance_out_of_range_is_a_config_error(drake_sim, distance):
+    with pytest.raises(ConfigError) as info:
+        drake_sim.cup_position(distance)
+    assert info.value.fix and "between" in info.value.fix
+
+
+def test_cup_range_ends_are_accepted(drake_sim):
+    lo, hi = drake_sim.cup_range
+    for d in (lo, hi):
+        pos = drake_sim.cup_position(d)
+        assert pos.shape == (3,) and pos[1] == d
+
+
+@pytest.mark.parametrize("cup", [[0.0, np.nan, 0.8], [0.0, 2.8], [0.0, 2.8, np.inf]])
+def test_simulate_rejects_bad_cup_position(drake_sim, cup):
+    with pytest.raises(ConfigError):
+        drake_sim.simulate(init(drake_sim, 0), np.array(cup))
+
+
+@pytest.mark.parametrize("goals", [[3.0, 3.5, 2.0], [-3.0, -3.5, -2.0], [1.25, 1.2, 5.0]])
+def test_goals_beyond_joint_limits_are_clipped_not_fatal(drake_sim, goals):
+    sim = drake_sim
+    p = np.r_[goals, np.zeros(12)]
+    t, q, v, a, flags = sim.desired_trajectory(p)
+    lo, hi = sim.parameter_bounds()
+    assert "position_clipped" in flags
+    assert np.all(q >= lo[:3] - 1e-12) and np.all(q <= hi[:3] + 1e-12)
+    r = sim.simulate(p, sim.cup_position(CUP))
+    assert r.status == "joint_limit"
+    assert "position_clipped" in r.flags
+    assert set(r.flags) <= {"position_clipped", "velocity_exceeded", "torque_saturated"}
+    assert math.isfinite(r.reward) and 0.0 <= r.reward <= 1.0
+
+
+# --------------------------------------------------------------- known good
+def _known_good():
+    if not KNOWN_GOOD.is_file():
+        return None
+    return json.loads(KNOWN_GOOD.read_text())
+
+
+def _known_good_params():
+    data = _known_good()
+    reason = f"{KNOWN_GOOD} does not exist (make it with: python tools/find_throws.py --out {KNOWN_GOOD})"
+    if data is None:
+        return [pytest.param(None, marks=pytest.mark.skip(reason=reason), id="absent")]
+    throws = data.get("throws", [])
+    if not throws:
+        return [pytest.param(None, marks=pytest.mark.skip(reason=f"{KNOWN_GOOD} holds no throws"), id="empty")]
+    return [pytest.param(th, id=f"cup{th['cup_distance']:.2f}") for th in throws]
+
+
+def test_known_good_file_matches_the_simulator_config(drake_sim):
+    data = _known_good()
+    if data is None:
+        pytest.skip(f"{KNOWN_GOOD} does not exist")
+    stored = data["simulator_config"]
+    current = json.loads(json.dumps(drake_sim.config()))
+    changed = sorted(k for k in set(stored) | set(current) if stored.get(k) != current.get(k))
+    assert not changed, (f"{KNOWN_GOOD} was made with a different simulator config (fields {changed}); "
+                         "regenerate it with tools/find_throws.py")
+
+
+@pytest.mark.parametrize("throw", _known_good_params())
+def test_known_good_throw_succeeds(drake_sim, throw):
+    sim = drake_sim
+    params = np.asarray(throw["parameters"], dtype=float)
+    assert params.shape == (15,)
+    r = sim.simulate(params, sim.cup_position(throw["cup_distance"]))
+    assert r.status in ("ok", "joint_limit")
+    assert r.success, f"known-good throw at {throw['cup_distance']} m missed: {r.summary()}"
+    if r.reward <= 0.9:
+        # a throw into the cup whose second bounce is on the rim or wall scores below 0.9 (the reward's
+        # discontinuity, paper section 1.1): success is what makes it known-good
+        warnings.warn(f"known-good throw at {throw['cup_distance']} m succeeds with reward {r.reward:.4f} <= 0.9 "
+                      f"(stored {throw.get('reward')}, bounces: {[b.body for b in r.bounces]})")
