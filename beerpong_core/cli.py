@@ -289,7 +289,12 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
     if n_rollouts is None and n_updates is None:
         n_rollouts = 100
     if workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
+        raise ConfigError(f"--workers must be >= 1, got {workers}", "use --workers 1 (serial) or more")
+    for name, value in (("--rollouts", n_rollouts), ("--updates", n_updates)):
+        if value is not None and value < 1:
+            raise ConfigError(f"{name} must be at least 1, got {value}", f"use {name} N with N >= 1")
+    if seed < 0:
+        raise ConfigError(f"--seed must be a non-negative integer, got {seed}", "use --seed 0, 1, 2, ...")
     reg = _registry()
     learner_entry = reg.get("learners", learner_name)
     learner_cls = resolve(learner_entry.factory)

@@ -147,6 +147,10 @@ class DMP:
         u = self.forcing_features(mid) @ w / c.tau**2 + self._goal_input(mid, goal, y0)  # (n,) held over each step
         ad, bd = self._discrete_system(dt)
         s0 = np.array([y0 - goal, yd0])
+        if n_steps < 1:  # the initial state only
+            ydd0 = -(c.alpha_y * c.beta_y / c.tau**2) * s0[0] - (c.alpha_y / c.tau) * yd0 \
+                + self.forcing_features(t) @ w / c.tau**2 + self._goal_input(t, goal, y0)
+            return np.array([float(y0)]), np.array([float(yd0)]), ydd0
         s1 = ad @ s0 + bd * u[0]
         # Cayley-Hamilton: every output of s_{k+1} = Ad s_k + Bd u_k obeys
         # e_k - tr e_{k-1} + det e_{k-2} = (n1 u_{k-1} + n0 u_{k-2}) for k >= 2.
@@ -180,8 +184,8 @@ class DMP:
         y = np.asarray(y, dtype=float)
         c = self.config
         g = float(y[-1]) if goal is None else float(goal)
-        yd = np.gradient(y, t)
-        ydd = np.gradient(yd, t)
+        yd = np.gradient(y, t, edge_order=2)
+        ydd = np.gradient(yd, t, edge_order=2)
         target = (c.tau**2 * ydd + c.alpha_y * c.tau * yd - c.alpha_y * c.beta_y * (g - y)
                   - c.tau**2 * self._goal_input(t, g, float(y[0])))
         phi = self.forcing_features(t)

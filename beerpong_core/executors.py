@@ -8,8 +8,10 @@
   deterministic.
 
 A dask.distributed executor only has to provide the same ``map`` method
-(``map(params (n, P), cups (n, 3), record_trajectory) -> list[Rollout]``);
-no learner knows which executor runs its samples.
+(``map(params (n, P), cups (n, 3), record_trajectory, stop) -> list[Rollout]``);
+no learner knows which executor runs its samples.  ``stop`` is a callable
+checked between rollouts: when it turns true, ``map`` may return the
+rollouts finished so far (a prefix of the batch).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -40,7 +42,8 @@ class SimulatorSpec:
 
 
 class Executor(Protocol):
-    def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False) -> list[Rollout]:
+    def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False,
+            stop: Callable[[], bool] | None = None) -> list[Rollout]:
         ...
 
     def close(self) -> None:
@@ -51,8 +54,14 @@ class SerialExecutor:
     def __init__(self, simulator) -> None:
         self.simulator = simulator
 
-    def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False) -> list[Rollout]:
-        return [self.simulator.simulate(p, c, record_trajectory=record_trajectory) for p, c in zip(params, cups)]
+    def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False,
+            stop: Callable[[], bool] | None = None) -> list[Rollout]:
+        out = []
+        for p, c in zip(params, cups):
+            if stop is not None and stop():
+                break
+            out.append(self.simulator.simulate(p, c, record_trajectory=record_trajectory))
+        return out
 
     def close(self) -> None:
         pass
@@ -81,9 +90,18 @@ class ProcessExecutor:
         self._pool = cf.ProcessPoolExecutor(self.n_workers, mp_context=ctx, initializer=_init_worker,
                                             initargs=(spec,))
 
-    def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False) -> list[Rollout]:
+    def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False,
+            stop: Callable[[], bool] | None = None) -> list[Rollout]:
         jobs = [(np.asarray(p), np.asarray(c), record_trajectory) for p, c in zip(params, cups)]
-        return list(self._pool.map(_simulate_one, jobs))
+        futures = [self._pool.submit(_simulate_one, job) for job in jobs]
+        out = []
+        for fut in futures:  # in order; after a stop, keep what has finished and drop the rest
+            if stop is not None and stop() and not fut.done():
+                break
+            out.append(fut.result())
+        for fut in futures[len(out):]:
+            fut.cancel()
+        return out
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)

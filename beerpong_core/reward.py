@@ -24,9 +24,11 @@ release: table, cup bottom, cup wall, cup rim, floor):
 * **Second bounce on the floor** (the ball left the table after one bounce):
   the distances are large and the reward is close to 0.
 
-Success (the game's rule): exactly one bounce, on the table, before the ball
-first touches the cup, after which the ball enters the cup and is inside it
-when the episode ends.
+Success (the game's rule): exactly one bounce on the table, then the cup:
+the first contact is the table, every later contact is with the cup (rim,
+wall or bottom: a ball may hit the rim and drop in), and the ball is inside
+the cup when the episode ends.  A ball that comes back to the table or the
+floor after touching the cup is no success, even if it ends in the cup.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ import numpy as np
 
 from .rollout import Bounce
 
-__all__ = ["CupGeometry", "RewardTerms", "paper_reward", "is_success"]
+__all__ = ["CupGeometry", "RewardTerms", "paper_reward", "is_success", "success_possible"]
 
 
 @dataclass(frozen=True)
@@ -108,12 +110,13 @@ def paper_reward(
     return RewardTerms(math.exp(-10.0 * delta), delta, d2[0], d2[1], d2[2])
 
 
+def success_possible(bounces: Sequence[Bounce]) -> bool:
+    """Whether the bounces so far still allow a success (table first, only the cup after)."""
+    if not bounces:
+        return True
+    return bounces[0].body == "table" and all(b.body.startswith("cup") for b in bounces[1:])
+
+
 def is_success(bounces: Sequence[Bounce], in_cup_at_end: bool) -> bool:
-    """The game's rule: one table bounce, then the cup, and the ball inside it at the end."""
-    if not in_cup_at_end:
-        return False
-    first_cup = next((i for i, b in enumerate(bounces) if b.body.startswith("cup")), None)
-    if first_cup is None:
-        return False
-    before = bounces[:first_cup]
-    return len(before) == 1 and before[0].body == "table"
+    """The game's rule: one table bounce, then only the cup, and the ball inside it at the end."""
+    return in_cup_at_end and len(bounces) >= 2 and success_possible(bounces)

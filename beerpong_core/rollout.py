@@ -178,11 +178,13 @@ class Rollout:
 
     # ------------------------------------------------------------ JSON form
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-serialisable dict (NaN becomes ``None``)."""
+        """A strict-JSON dict: NaN becomes ``None``, +-inf the strings ``"inf"``/``"-inf"`` (both read back)."""
 
         def clean(v: Any) -> Any:
             if isinstance(v, float):
-                return None if math.isnan(v) else v
+                if math.isnan(v):
+                    return None
+                return v if math.isfinite(v) else ("inf" if v > 0 else "-inf")
             if isinstance(v, np.ndarray):
                 return [clean(float(x)) for x in v]
             return v
@@ -208,6 +210,8 @@ class Rollout:
         def nan(v: Any) -> Any:
             if v is None:
                 return math.nan
+            if isinstance(v, str) and v in ("inf", "-inf"):
+                return float(v)
             if isinstance(v, list):
                 return [nan(x) for x in v]
             return v

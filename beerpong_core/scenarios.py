@@ -42,7 +42,10 @@ class ShiftingScenario:
 
     def __init__(self, cup: float | None = None, cup_range: tuple[float, float] = (2.0, 3.7), every: int = 10,
                  seed: int = 0, first_cup: float | None = None, **_: Any) -> None:
-        low, high = (float(x) for x in cup_range)
+        try:
+            low, high = (float(x) for x in cup_range)
+        except (TypeError, ValueError):
+            raise ConfigError(f"bad cup range {cup_range!r}", "give two numbers (low, high)") from None
         if not (np.isfinite(low) and np.isfinite(high) and low <= high):
             raise ConfigError(f"bad cup range {cup_range!r}", "give (low, high) with low <= high")
         if int(every) < 1:

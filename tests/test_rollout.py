@@ -102,10 +102,6 @@ def test_rollout_json_round_trip(rollout):
     assert (d["d2"] is None) == math.isnan(rollout.d2)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "BUG: Rollout.to_dict maps NaN to None but leaves +-inf as is, so the record of an invalid_parameters "
-    "rollout of parameters with inf (which the Drake simulator stores verbatim) is not strict JSON: "
-    "json.dumps writes Infinity, which allow_nan=False (and every non-Python JSON parser) rejects"))
 def test_rollout_with_infinite_parameters_is_strict_json():
     r = Rollout(parameters=np.r_[np.zeros(14), np.inf], cup_position=CUP, reward=0.0, status="invalid_parameters")
     json.dumps(r.to_dict(), allow_nan=False)
@@ -291,11 +287,9 @@ def test_is_success_rules(bodies, in_cup, expected):
     assert is_success(bounces, in_cup) is expected
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (success rule loophole): is_success only looks at the bounces before the FIRST cup contact, so a ball "
-    "that hits the rim, falls back onto the table, bounces again and only then drops in counts as a success "
-    "although it bounced on the table twice before entering the cup; tools/find_throws.py finds such throws "
-    "(table, cup_rim, table, cup_rim, cup_wall, cup_bottom at 2.8 m)"))
+# A ball that touches the cup, comes back to the table and only then drops in bounced on the table twice
+# before entering: no success.  (tools/find_throws.py used to find such throws: table, cup_rim, table,
+# cup_rim, cup_wall, cup_bottom at 2.8 m.)
 @pytest.mark.parametrize("bodies", [
     ["table", "cup_rim", "table", "cup_bottom"],
     ["table", "cup_rim", "table", "table", "cup_rim", "cup_wall"],

@@ -147,10 +147,6 @@ def test_shifting_bad_configs(kwargs, match):
         ShiftingScenario(**kwargs)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: ShiftingScenario unpacks cup_range without checking its length "
-                                       "(scenarios.py line 46: `low, high = (float(x) for x in cup_range)`), so a "
-                                       "range of the wrong length raises a bare ValueError ('not enough values to "
-                                       "unpack') instead of ConfigError")
 @pytest.mark.parametrize("cup_range", [(2.0,), (2.0, 2.5, 3.0)])
 def test_shifting_cup_range_of_wrong_length_is_a_config_error(cup_range):
     with pytest.raises(ConfigError):

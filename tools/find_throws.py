@@ -9,7 +9,8 @@ initialisation.  It does not climb the paper's reward, which is nearly as
 high for a second bounce on the cup's outside wall as for a ball in the cup
 (the discontinuity of the paper's section 1.1); it scores a throw by the
 distance of its second bounce from the cup's centre when the first bounce is
-on the table, plus 1 for a success.  It is a tool for
+on the table, plus 1 + reward for a success; it stops at a success with
+reward > 0.9 (a ball that reaches the cup's bottom without touching the rim).  It is a tool for
 showing that the scene is solvable across the cup range (and for the tests'
 known-good throws), not a learner: it uses far more rollouts than any learner
 here should.
@@ -28,7 +29,7 @@ import numpy as np
 def score(r, cup_distance: float) -> float:
     if r.n_bounces < 2 or r.bounces[0].body != "table":
         return -3.0
-    return -abs(r.d2 - cup_distance) + (1.0 if r.success else 0.0)
+    return -abs(r.d2 - cup_distance) + (1.0 + r.reward if r.success else 0.0)
 
 
 def search(sim, cup_distance: float, rng: np.random.Generator, pop: int, iters: int, log) -> dict | None:
@@ -42,7 +43,7 @@ def search(sim, cup_distance: float, rng: np.random.Generator, pop: int, iters: 
         rolls = [sim.simulate(th, cup) for th in thetas]
         rewards = np.array([score(r, cup_distance) for r in rolls])
         for r in rolls:
-            if r.success and (best is None or r.reward > best.reward):
+            if r.success and (best is None or r.reward > best.reward):  # strict: table once, then only the cup
                 best = r
         elite = thetas[np.argsort(rewards)[-max(2, pop // 5):]]
         mean = elite.mean(axis=0)

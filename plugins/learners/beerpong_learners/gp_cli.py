@@ -28,11 +28,14 @@ def _load_data(paths, allow_mixed: bool):
             for run in store.runs():
                 hashes.add(run.metadata.get("simulator_config_hash"))
                 rollouts.extend(store.rollouts(run=run.run_id))
+    # invalid_parameters records keep the non-finite values they were given: they carry no information
+    rollouts = [r for r in rollouts if np.all(np.isfinite(r.parameters))]
     if len(hashes) > 1 and not allow_mixed:
         raise ConfigError(f"the files mix rollouts of {len(hashes)} simulator configurations ({', '.join(sorted(map(str, hashes)))})",
                           "fit on data of one configuration, or pass --allow-mixed-sim")
     if len(rollouts) < 3:
-        raise ConfigError(f"only {len(rollouts)} rollouts in {', '.join(paths)}", "a GP needs at least 3 rollouts")
+        raise ConfigError(f"only {len(rollouts)} usable rollouts in {', '.join(paths)}",
+                          "a GP needs at least 3 rollouts with finite parameters")
     X = np.array([r.parameters for r in rollouts])  # (n, 15)
     y = np.array([model_target(r) for r in rollouts])  # (n,)
     return X, y
@@ -53,6 +56,23 @@ def heldout_metrics(gp, X, y) -> dict:
     z = np.abs(err) / std
     return {"n": int(len(y)), "rmse": float(np.sqrt(np.mean(err**2))), "msll": float(np.mean(nlpd - nlpd0)),
             "within_1std": float(np.mean(z <= 1.0)), "within_2std": float(np.mean(z <= 2.0))}
+
+
+def _refuse_overwriting_a_store(path: str) -> None:
+    from pathlib import Path
+
+    import h5py
+
+    p = Path(path)
+    if p.exists():
+        try:
+            with h5py.File(p, "r") as f:
+                is_store = f.attrs.get("format") == "beerpong-rollouts"
+        except OSError:
+            is_store = False
+        if is_store:
+            raise ConfigError(f"--out {path!r} is a rollout store; saving the model there would destroy it",
+                              "give the model its own file, e.g. --out model.h5")
 
 
 @click.group("gp")
@@ -94,6 +114,7 @@ def gp_fit(files, out, holdout, seed, restarts, allow_mixed_sim, as_json) -> Non
     if n_test:
         report["heldout"] = heldout_metrics(gp, X[test], y[test])
     if out is not None:
+        _refuse_overwriting_a_store(out)
         if n_test:  # the saved model uses every rollout, with the hyperparameters found above
             gp.set_data(X, y)
         gp.save(out)

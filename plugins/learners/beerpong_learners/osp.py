@@ -14,12 +14,24 @@ shifting scenario the new target is used from the first rollout after the move.
 **What d2 is for rollouts without a second bounce** (the model's data,
 :func:`model_target`):
 
-* two or more bounces: the second bounce's y, wherever it was (table, cup,
-  floor): a real, continuous function of the parameters;
-* released but fewer than two bounces when the episode ended: the ball's last
-  y.  It continues the real d2 (the ball was still on its way) instead of
-  jumping, so the GP's smoothness is not misled;
-* never released, invalid parameters, solver failure, or a planned solution
+* two or more bounces, the first on the table: the second bounce's y,
+  wherever it was (table, cup, floor): a real, continuous function of the
+  parameters;
+* first contact with the cup (a throw straight in, against the game's
+  rule; the paper's reward rates it ~1): ``d2 = 0``, like a failure, so the
+  model learns to avoid it instead of converging on it;
+* first contact with the floor (the ball flew past the table): where it came
+  down, which continues the d2 of long throws;
+* released, one table bounce, and the episode ended before the second (a
+  high lob): where that flight comes down to the table, computed exactly
+  from the first bounce and the ball's last position (a projectile in
+  between), which continues the d2 of the other throws;
+* ``target="rim"``: instead of the second bounce, the y where the flight
+  after the first bounce comes down through the cup's rim plane (exact, from
+  the same projectile flight).  The cup itself makes d2 jump (a throw a bit
+  short hits the front wall, one a bit long clears it), the rim crossing does
+  not, and a ball crossing the rim plane at the cup's centre is in the cup;
+* no bounce at all, never released, invalid parameters, solver failure, or a planned solution
   discarded as unsafe: ``d2 = 0`` (the paper's choice for discarded
   solutions), the robot's own position, far from every cup (>= 2 m), so the
   expected reward there is ~0 and OSP does not go back.
@@ -28,6 +40,14 @@ shifting scenario the new target is used from the first rollout after the move.
 ``noise_min + (noise_max - noise_min) min(1, n / noise_ramp)``: with one or
 two points a large noise would wash them out; with many it keeps the model
 from over-fitting the discontinuities (rim hits).
+**The first bounce** (our addition): d2 alone cannot tell a throw that
+bounces on the table and then drops into the cup from one that flies
+straight at the cup (the paper's reward rates both ~1, the game only the
+first).  A second GP models the y of the first contact, and the objective is
+multiplied by the probability that the first contact lands at least
+``first_bounce_margin`` (0.3 m) in front of the cup,
+``Phi((t - margin - mu1) / sd1)``, with its analytic gradient
+(``first_bounce_margin = 0`` turns it off: the paper's OSP).
 **Hyperparameter refits** (the paper's future work): the signal variance and
 length-scales are re-fitted by maximum marginal likelihood (log-normal prior
 on the length-scales) every ``refit_every`` rollouts, warm-started from the
@@ -58,19 +78,81 @@ from beerpong_core.rollout import Rollout
 
 from .base import BaseLearner
 from .gp import GaussianProcess
+from scipy.special import log_ndtr
+
 from .osp_objective import plan
 
 __all__ = ["OneStepPilco", "model_target"]
 
 
-def model_target(r: Rollout) -> float:
-    """The d2 the forward model learns from a rollout (see the module docstring)."""
-    if r.status in ("invalid_parameters", "solver_failed", "no_release") or not r.released:
-        return 0.0
+GRAVITY = 9.81  # m/s^2
+
+
+def _flight_after_first_bounce(r: Rollout) -> tuple[float, float, float, float] | None:
+    """``(y1, z1, vy, vz)`` of the free flight leaving the first bounce, or None.
+
+    Between the first bounce and the next contact (or the end of the
+    episode) the ball is a projectile (no drag), so the first bounce and the
+    next known point of the flight fix it exactly.
+    """
+    if r.n_bounces < 1:
+        return None
+    b1 = r.bounces[0]
     if r.n_bounces >= 2:
-        return float(r.d2)
-    y = float(r.final_position[1])
+        t2, p2 = r.bounces[1].time, r.bounces[1].position
+    else:
+        t2, p2 = r.end_time, r.final_position
+    dt = t2 - b1.time
+    if not (dt > 1e-3 and np.all(np.isfinite(p2))):
+        return None
+    vy = (p2[1] - b1.position[1]) / dt
+    vz = (p2[2] - b1.position[2] + 0.5 * GRAVITY * dt**2) / dt
+    return float(b1.position[1]), float(b1.position[2]), float(vy), float(vz)
+
+
+def descent_crossing(r: Rollout, height: float) -> float:
+    """y where the flight after the first bounce comes down through the plane z = ``height`` (NaN if never)."""
+    flight = _flight_after_first_bounce(r)
+    if flight is None:
+        return math.nan
+    y1, z1, vy, vz = flight
+    disc = vz**2 - 2.0 * GRAVITY * (height - z1)
+    if disc < 0:
+        return math.nan
+    return y1 + vy * (vz + math.sqrt(disc)) / GRAVITY
+
+
+def rim_crossing(r: Rollout, rim_height: float) -> float:
+    """y where the ball, flying on from its first bounce, comes down through the cup's rim plane.
+
+    The plane is ``rim_height`` above the cup's base.  NaN if the flight never reaches it.
+    """
+    return descent_crossing(r, float(r.cup_position[2]) + rim_height)
+
+
+def model_target(r: Rollout, target: str = "d2", rim_height: float = 0.12) -> float:
+    """What the forward model learns from a rollout (see the module docstring)."""
+    if r.status in ("invalid_parameters", "solver_failed", "no_release") or not r.released or r.n_bounces < 1:
+        return 0.0
+    first = r.bounces[0].body
+    if first.startswith("cup"):
+        return 0.0  # straight into (or onto) the cup: against the game's rule, steer away like a failure
+    if first == "floor":
+        return float(r.bounces[0].position[1])  # flew past the table: where it came down
+    if target == "rim":
+        y = rim_crossing(r, rim_height)
+    elif r.n_bounces >= 2:
+        y = float(r.d2)
+    else:  # a lob whose second bounce comes after the episode: where the flight would come down
+        y = descent_crossing(r, float(r.bounces[0].position[2]))
     return y if math.isfinite(y) else 0.0
+
+
+def first_contact(r: Rollout) -> float:
+    """y of the ball's first contact after release (0 without one): the second model's target."""
+    if r.status in ("invalid_parameters", "solver_failed", "no_release") or r.n_bounces < 1:
+        return 0.0
+    return float(r.bounces[0].position[1])
 
 
 class OneStepPilco(BaseLearner):
@@ -79,14 +161,15 @@ class OneStepPilco(BaseLearner):
         "b": float, "kappa": float, "n_starts": int, "start_var": float, "max_distance": float,
         "noise_min": float, "noise_max": float, "noise_ramp": int, "refit_every": int, "n_restarts": int,
         "max_replans": int, "log_scale": bool, "length_scale_prior": float, "trust_region": float,
-        "min_step": float,
+        "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
     }
 
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
                  max_distance: float = 1.0, noise_min: float = 0.005, noise_max: float = 0.03,
                  noise_ramp: int = 50, refit_every: int = 5, n_restarts: int = 2, max_replans: int = 3,
                  log_scale: bool = True, length_scale_prior: float = 0.5, trust_region: float = 0.25,
-                 min_step: float = 0.01) -> None:
+                 min_step: float = 0.01, target: str = "d2", rim_height: float = 0.12,
+                 first_bounce_margin: float = 0.3) -> None:
         self.b = b
         self.kappa = kappa
         self.n_starts = n_starts
@@ -102,6 +185,13 @@ class OneStepPilco(BaseLearner):
         self.length_scale_prior = length_scale_prior
         self.trust_region = trust_region
         self.min_step = min_step
+        self.target = target
+        self.first_bounce_margin = first_bounce_margin
+        self.rim_height = rim_height
+        if target not in ("d2", "rim"):
+            from beerpong_core.errors import ConfigError
+
+            raise ConfigError(f"osp: target must be 'd2' or 'rim', got {target!r}", "use --set target=d2 or target=rim")
         self._check_positive(trust_region=trust_region, b=b, n_starts=n_starts, start_var=start_var, max_distance=max_distance,
                              noise_min=noise_min, noise_max=noise_max, noise_ramp=noise_ramp,
                              refit_every=refit_every, length_scale_prior=length_scale_prior)
@@ -112,22 +202,27 @@ class OneStepPilco(BaseLearner):
     def _setup(self) -> None:
         self.X_ = np.empty((0, self.n_params_))  # (n, n_params) model inputs
         self.y_ = np.empty(0)  # (n,) model targets (d2, m)
+        self.y1_ = np.empty(0)  # (n,) first-contact y (m), the second model's targets
+        self.gp1_: GaussianProcess | None = None
         self.discarded_: list[np.ndarray] = []
         self.gp_: GaussianProcess | None = None
         self._since_refit = 0
         self.last_plan_ = None
         self._loaded_gp: GaussianProcess | None = None
 
-    def _add(self, thetas: np.ndarray, targets: np.ndarray) -> None:
+    def _add(self, thetas: np.ndarray, targets: np.ndarray, first: np.ndarray | float | None = None) -> None:
+        targets = np.atleast_1d(np.asarray(targets, dtype=float))
         self.X_ = np.vstack([self.X_, np.atleast_2d(thetas)])
-        self.y_ = np.concatenate([self.y_, np.atleast_1d(targets)])
-        self._since_refit += len(np.atleast_1d(targets))
+        self.y_ = np.concatenate([self.y_, targets])
+        self.y1_ = np.concatenate([self.y1_, targets if first is None else np.atleast_1d(first)])
+        self._since_refit += len(targets)
 
     def warm_start(self, rollouts: Sequence[Rollout]) -> None:
         super().warm_start(rollouts)
         good = [r for r in rollouts if r.parameters.shape == (self.n_params_,) and np.all(np.isfinite(r.parameters))]
         if good:
-            self._add(np.array([r.parameters for r in good]), np.array([model_target(r) for r in good]))
+            self._add(np.array([r.parameters for r in good]), np.array([self._target(r) for r in good]),
+                      np.array([first_contact(r) for r in good]))
             self._since_refit = self.refit_every  # refit on the first proposal
 
     def load_model(self, path: str) -> None:
@@ -142,14 +237,53 @@ class OneStepPilco(BaseLearner):
         if gp.X_ is None or gp.X_.shape[1] != self.n_params_:
             raise ConfigError(f"the GP in {path!r} has {None if gp.X_ is None else gp.X_.shape[1]} inputs, "
                               f"this simulator {self.n_params_}", "fit the model on data of this simulator")
-        self._add(gp.X_, gp.y_)
+        self._add(gp.X_, gp.y_)  # the first-contact model starts from the same targets
         self._loaded_gp = gp
+
+    def _target(self, r: Rollout) -> float:
+        return model_target(r, self.target, self.rim_height)
 
     def noise_std(self) -> float:
         frac = min(1.0, len(self.y_) / float(self.noise_ramp))
         return self.noise_min + (self.noise_max - self.noise_min) * frac
 
+    def _fit_first_contact(self, refit: bool) -> None:
+        """The second GP, theta -> y of the first contact, on the same schedule as the first."""
+        if self.first_bounce_margin <= 0:
+            return
+        noise_var = self.noise_std() ** 2
+        if self.gp1_ is None:
+            self.gp1_ = GaussianProcess(n_restarts=self.n_restarts, fixed_noise=noise_var,
+                                        length_scale_prior=(math.log(self.length_scale_prior), 1.0),
+                                        random_state=int(self.rng_.integers(2**31)))
+            refit = True
+        self.gp1_.fixed_noise = noise_var
+        if refit and len(self.y1_) >= 3:
+            self.gp1_.fit(self.X_, self.y1_, optimize=True, n_restarts=0 if self.gp1_.is_fitted else None)
+        else:
+            self.gp1_.set_data(self.X_, self.y1_) if self.gp1_.is_fitted else self.gp1_.fit(self.X_, self.y1_, optimize=False)
+
+    def _first_bounce_factor(self, target: float):
+        """``theta -> (log P(first contact < target - margin), gradient)`` from the second GP, or None."""
+        if self.gp1_ is None or self.first_bounce_margin <= 0:
+            return None
+        gp1, limit = self.gp1_, target - self.first_bounce_margin
+        noise = self.noise_std() ** 2
+
+        def log_factor(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            mu, var, dmu, dvar = gp1.predict_with_grad(theta)
+            s2 = float(var) + noise
+            sd = math.sqrt(s2)
+            z = (limit - float(mu)) / sd
+            log_p = float(log_ndtr(z))
+            ratio = math.exp(-0.5 * z * z - 0.5 * math.log(2 * math.pi) - log_p)  # phi(z) / Phi(z)
+            dz = -np.asarray(dmu) / sd - z / (2.0 * s2) * np.asarray(dvar)
+            return log_p, ratio * dz
+
+        return log_factor
+
     def _fit(self) -> GaussianProcess:
+        self._fit_first_contact(refit=self.gp_ is None or self._since_refit >= self.refit_every)
         noise_var = self.noise_std() ** 2
         if self.gp_ is None:
             prior = (math.log(self.length_scale_prior), 1.0)
@@ -188,7 +322,8 @@ class OneStepPilco(BaseLearner):
             low = np.maximum(self.low_, best - self.trust_region)
             high = np.minimum(self.high_, best + self.trust_region)
             result = plan(gp, target, self.b, self.kappa, starts, (low, high),
-                          max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale)
+                          max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale,
+                          log_factor=self._first_bounce_factor(target))
             self.last_plan_ = result
             if result.theta is not None:
                 theta = np.asarray(result.theta)
@@ -200,9 +335,10 @@ class OneStepPilco(BaseLearner):
             # the paper: too-distant solutions are not executed but enter the model with d2 = 0
             for cand in result.candidates:
                 self.discarded_.append(np.asarray(cand.theta))
-                self._add(np.asarray(cand.theta), 0.0)
+                self._add(np.asarray(cand.theta), 0.0, 0.0)
         best = self.best_for(target)
         return self.clip(best + 0.01 * self.rng_.standard_normal(self.n_params_))[None, :]
 
     def _update(self, rollouts: list[Rollout]) -> None:
-        self._add(np.array([r.parameters for r in rollouts]), np.array([model_target(r) for r in rollouts]))
+        self._add(np.array([r.parameters for r in rollouts]), np.array([self._target(r) for r in rollouts]),
+                  np.array([first_contact(r) for r in rollouts]))

@@ -42,7 +42,7 @@ perturbation ``N(0, 0.035 I)`` in parameter space.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -198,6 +198,9 @@ class Candidate:
         SLSQP reported convergence.
     message : str
         SLSQP's message.
+    score : float
+        The objective SLSQP maximised (``log J`` with ``log_scale``, times
+        or plus the ``log_factor``); candidates are ranked by it.
     """
 
     theta: NDArray[np.float64]
@@ -208,6 +211,7 @@ class Candidate:
     discarded: bool
     success: bool
     message: str
+    score: float = np.nan
 
 
 @dataclass(frozen=True)
@@ -254,6 +258,7 @@ def plan(
     max_iter: int = 100,
     ftol: float = 1e-9,
     log_scale: bool = False,
+    log_factor: "Callable[[NDArray[np.float64]], tuple[float, NDArray[np.float64]]] | None" = None,
 ) -> PlanResult:
     """Maximise ``J(theta) = F + kappa^2 V[r]`` from several starts.
 
@@ -280,6 +285,12 @@ def plan(
         saturates: where ``|mu - t| >> sqrt(var + b)`` its value and gradient
         underflow and SLSQP stops at the start after one iteration; ``log J``
         keeps a slope there.  Values reported are ``J`` either way.
+    log_factor : callable, optional
+        ``theta -> (log g, dlog g / dtheta)`` of a positive factor ``g``
+        multiplying the objective (``J g``; with ``log_scale``,
+        ``log J + log g``): a soft constraint, such as the probability that the
+        first bounce lands in front of the cup.  Candidates are ranked by the
+        objective actually optimised.
 
     Returns
     -------
@@ -291,8 +302,19 @@ def plan(
     high = np.broadcast_to(np.asarray(bounds[1], dtype=float), (d,))
     points = np.asarray(gp.X_ if data is None else data, dtype=float).reshape(-1, d)
 
-    def negative_objective(theta: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+    def score(theta: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
         value, grad = objective_and_grad(gp, theta, target, b, kappa, log_scale)
+        if log_factor is not None:
+            lg, dlg = log_factor(theta)
+            if log_scale:
+                value, grad = value + lg, grad + dlg
+            else:
+                g = float(np.exp(lg))
+                value, grad = value * g, grad * g + value * g * dlg
+        return float(value), grad
+
+    def negative_objective(theta: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        value, grad = score(theta)
         return -value, -grad
 
     candidates = []
@@ -302,24 +324,26 @@ def plan(
                           options={"maxiter": max_iter, "ftol": ftol})
         theta = np.clip(result.x, low, high)
         candidates.append(_candidate(gp, theta, target, b, kappa, points, max_distance,
-                                     bool(result.success), str(result.message)))
+                                     bool(result.success), str(result.message), score(theta)[0]))
     return _best(candidates)
 
 
 def _candidate(
     gp: ForwardModel, theta: NDArray[np.float64], target: float, b: float, kappa: float,
     points: NDArray[np.float64], max_distance: float | None, success: bool, message: str,
+    score: float = np.nan,
 ) -> Candidate:
     mu, var, _, _ = gp.predict_with_grad(theta)
     value = float(objective_mu_var_and_grad(mu, var, target, b, kappa)[0])
     distance = float(cdist(theta[None, :], points).min()) if len(points) else np.inf
     discarded = max_distance is not None and distance > max_distance
-    return Candidate(theta, value, float(mu), float(var), distance, discarded, success, message)
+    return Candidate(theta, value, float(mu), float(var), distance, discarded, success, message,
+                     value if np.isnan(score) else score)
 
 
 def _best(candidates: list[Candidate]) -> PlanResult:
     kept = [c for c in candidates if not c.discarded and np.isfinite(c.value)]
     if not kept:
         return PlanResult(None, np.nan, np.nan, np.nan, tuple(candidates))
-    best = max(kept, key=lambda c: c.value)
+    best = max(kept, key=lambda c: c.score)
     return PlanResult(best.theta, best.value, best.mu, best.var, tuple(candidates))

@@ -49,7 +49,7 @@ from pydrake.multibody.tree import FixedOffsetFrame, PrismaticJoint, SpatialIner
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator as DrakeSimulator
 from pydrake.systems.framework import DiagramBuilder
 
-from beerpong_core.reward import CupGeometry
+from beerpong_core.reward import CupGeometry, success_possible
 from beerpong_core.rollout import Bounce
 
 from .arm_phase import GRAVITY
@@ -272,16 +272,16 @@ class BallPhase:
         """Whether nothing the rollout's record depends on can change any more.
 
         The reward is fixed once the window after the second bounce has
-        passed.  Success is still open only if the first bounce was on the
-        table and the second in or on the cup; then the run goes on until the
-        ball has settled (in the cup, or out of reach).  With fewer than two
+        passed.  Success is still open only while the first bounce was on the
+        table and every later one on the cup
+        (:func:`beerpong_core.reward.success_possible`); then the run goes on
+        until the ball has settled (in the cup, or out of reach).  With fewer than two
         bounces, only a ball at rest ends the run early.
         """
         bounces = self._bounces(denses, cup_position)
         if len(bounces) < 2 or t < bounces[1].time + REWARD_WINDOW_AFTER:
             return len(bounces) < 2 and self._settled(p, v, cup_position) and float(np.linalg.norm(v)) < 0.05
-        open_success = bounces[0].body == "table" and bounces[1].body.startswith("cup")
-        return not open_success or self._settled(p, v, cup_position)
+        return not success_possible(bounces) or self._settled(p, v, cup_position)
 
     def _integrate_zone(self, t, p, rot, v, w, cup_position, t_end, previous):
         """Drake integration from inside a zone until the ball leaves every zone, settles, or the episode ends."""

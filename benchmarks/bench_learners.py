@@ -1,0 +1,124 @@
+"""Sample efficiency: rollouts to the first successful throw, per learner, over seeds and cups.
+
+Usage::
+
+    python benchmarks/bench_learners.py --learners osp power fd --seeds 5 --cups 2.2 2.8 3.4 \\
+        --budget 400 --jobs 2 --out benchmarks/results/learners.json
+
+Each (learner, seed, cup) is one independent static-cup run in its own
+process (``--jobs`` at a time), stopped at the first success or after
+``--budget`` rollouts.  Runs that never succeed count as "> budget" and are
+reported separately, never averaged in.  The summary gives, per learner,
+the median and quartiles over the runs that succeeded, the success count,
+and the whole distribution.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+
+def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) -> dict:
+    from beerpong_core.learning import run_learning
+    from beerpong_core.plugins import get_registry, resolve
+    from beerpong_core.scenarios import StaticScenario
+
+    reg = get_registry()
+    sim = reg.get("simulators", "drake").factory()
+    cls = resolve(reg.get("learners", learner).factory)
+    lr = cls(**settings.get(learner, {}))
+    lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
+
+    first = {"k": None}
+
+    def on_rollout(k, r):
+        if r.success and first["k"] is None:
+            first["k"] = k + 1
+
+    t0 = time.perf_counter()
+    # one update at a time, so the run stops at the first success
+    scenario = StaticScenario(cup)
+    done = 0
+    while done < budget and first["k"] is None:
+        res = run_learning(sim, lr, _Offset(scenario, done), n_updates=1, on_rollout=lambda k, r: on_rollout(k + done, r))
+        done += len(res.rollouts)
+    return {"learner": learner, "seed": seed, "cup": cup, "first_success": first["k"], "rollouts": done,
+            "seconds": round(time.perf_counter() - t0, 2)}
+
+
+class _Offset:
+    """The scenario seen from rollout ``offset`` on (static here, but keeps run_learning's indices honest)."""
+
+    def __init__(self, scenario, offset: int) -> None:
+        self.scenario, self.offset, self.name = scenario, offset, scenario.name
+
+    def cup_distance(self, k: int) -> float:
+        return self.scenario.cup_distance(k + self.offset)
+
+    def config(self):
+        return self.scenario.config()
+
+
+def summarise(rows: list[dict], budget: int) -> dict:
+    out = {}
+    for learner in sorted({r["learner"] for r in rows}):
+        mine = [r for r in rows if r["learner"] == learner]
+        ok = np.array([r["first_success"] for r in mine if r["first_success"] is not None])
+        out[learner] = {
+            "runs": len(mine), "succeeded": int(ok.size), "budget": budget,
+            "median": float(np.median(ok)) if ok.size else None,
+            "q25": float(np.percentile(ok, 25)) if ok.size else None,
+            "q75": float(np.percentile(ok, 75)) if ok.size else None,
+            "distribution": sorted(int(x) for x in ok),
+            "median_all_runs_counting_failures_as_budget": float(np.median(
+                [r["first_success"] if r["first_success"] is not None else budget + 1 for r in mine])),
+        }
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--learners", nargs="+", default=["osp", "power", "fd"])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--cups", type=float, nargs="+", default=[2.2, 2.8, 3.4])
+    ap.add_argument("--budget", type=int, default=400)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--set", dest="settings", action="append", default=[], metavar="LEARNER.KEY=VALUE")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    settings: dict = {}
+    for item in args.settings:
+        lk, _, value = item.partition("=")
+        learner, _, key = lk.partition(".")
+        settings.setdefault(learner, {})[key] = json.loads(value)
+    jobs = [(lr, s, c) for lr in args.learners for s in range(args.seeds) for c in args.cups]
+    rows = []
+    t0 = time.perf_counter()
+    with cf.ProcessPoolExecutor(args.jobs) as pool:
+        futures = {pool.submit(one_run, lr, s, c, args.budget, settings): (lr, s, c) for lr, s, c in jobs}
+        for fut in cf.as_completed(futures):
+            row = fut.result()
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    summary = summarise(rows, args.budget)
+    machine = {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]}
+    result = {"machine": machine, "args": vars(args), "seconds": round(time.perf_counter() - t0, 1),
+              "summary": summary, "runs": sorted(rows, key=lambda r: (r["learner"], r["cup"], r["seed"]))}
+    print(json.dumps(summary, indent=1))
+    if args.out:
+        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

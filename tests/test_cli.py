@@ -1,0 +1,284 @@
+"""Tests of the ``bp`` command line, in process (click's CliRunner on ``beerpong_core.cli.cli``) and as a
+real subprocess (``python -m beerpong_core.cli`` and the installed ``bp`` script).
+
+``bp --help`` must stay light (no Drake import) and fast; user mistakes must give exit status 2, an
+``Error:`` line and a ``fix:`` line, never a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from beerpong_core import __version__
+from beerpong_core.cli import cli
+from beerpong_core.rollout import Rollout
+
+BP_SCRIPT = Path(sys.executable).parent / "bp"
+PARAMS = [1.25, 1.2, 0.0, 0.1, -0.1, 0.2, 0.0, 0.05, 0.1, -0.2, 0.0, 0.3, -0.1, 0.0, 0.1]
+
+
+def run_module(args, env=None, timeout=120, extra=()):
+    return subprocess.run([sys.executable, *extra, "-m", "beerpong_core.cli", *args], capture_output=True,
+                          text=True, env=env, timeout=timeout)
+
+
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+def _needs_drake():
+    pytest.importorskip("pydrake")
+
+
+# ------------------------------------------------------------------- --help
+def test_help_in_process():
+    res = runner().invoke(cli, ["--help"])
+    assert res.exit_code == 0, res.output
+    for word in ("throw", "plugins", "Examples"):
+        assert word in res.output
+    assert runner().invoke(cli, ["-h"]).exit_code == 0
+    version = runner().invoke(cli, ["--version"])
+    assert version.exit_code == 0 and __version__ in version.output
+
+
+def test_help_subprocess_is_fast_and_does_not_import_drake(subprocess_env):
+    # warm the file-system caches once, then time a cold interpreter
+    run_module(["--help"], env=subprocess_env)
+    t0 = time.perf_counter()
+    res = run_module(["--help"], env=subprocess_env, extra=("-X", "importtime"))
+    wall = time.perf_counter() - t0
+    print(f"python -X importtime -m beerpong_core.cli --help: {wall:.3f} s wall")
+    assert res.returncode == 0, res.stderr
+    assert "throw" in res.stdout and "plugins" in res.stdout
+    imported = {line.split("|")[-1].strip() for line in res.stderr.splitlines() if line.startswith("import time:")}
+    assert imported, "-X importtime printed nothing"
+    assert "beerpong_core" in imported and "beerpong_core.plugins" in imported  # (cli itself runs as __main__)
+    # the cli module promises: Drake, h5py and scipy are imported inside the commands that need them
+    heavy = sorted(m for m in imported if m.split(".")[0] in ("pydrake", "h5py", "scipy", "matplotlib", "dask"))
+    assert not heavy, f"bp --help imports {heavy[:5]}"
+    t0 = time.perf_counter()
+    run_module(["--help"], env=subprocess_env)
+    wall = time.perf_counter() - t0
+    print(f"python -m beerpong_core.cli --help: {wall:.3f} s wall")
+    assert wall < 2.0
+
+
+def test_help_does_not_import_pydrake_sys_modules(subprocess_env):
+    code = ("import sys\n"
+            "from beerpong_core.cli import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit as e:\n    assert e.code == 0, e.code\n"
+            "assert 'pydrake' not in sys.modules, 'pydrake imported'\n"
+            "assert 'beerpong_sim_drake.simulator' not in sys.modules\n"
+            "print('OK')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip().endswith("OK")
+
+
+@pytest.mark.skipif(not BP_SCRIPT.exists(), reason=f"no bp script next to {sys.executable}")
+def test_bp_script_help(subprocess_env):
+    t0 = time.perf_counter()
+    res = subprocess.run([str(BP_SCRIPT), "--help"], capture_output=True, text=True, env=subprocess_env, timeout=60)
+    print(f"bp --help: {time.perf_counter() - t0:.3f} s wall")
+    assert res.returncode == 0, res.stderr
+    assert "throw" in res.stdout
+    assert "Traceback" not in res.stderr
+
+
+# ------------------------------------------------------------------ plugins
+def _dist_version(name: str) -> str:
+    import importlib.metadata
+
+    return importlib.metadata.version(name)
+
+
+def test_plugins_lists_builtins_with_distribution_and_version():
+    res = runner().invoke(cli, ["plugins"])
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+
+    def line_of(name):
+        hits = [ln for ln in lines if ln.split()[:1] == [name]]
+        assert len(hits) == 1, (name, res.output)
+        return hits[0]
+
+    core = _dist_version("beerpong-core")
+    assert "beerpong-core" in line_of("static") and core in line_of("static")
+    assert "beerpong-core" in line_of("shifting") and core in line_of("shifting")
+    drake = line_of("drake")
+    assert "beerpong-sim-drake" in drake and _dist_version("beerpong-sim-drake") in drake
+    for header in ("simulators:", "learners:", "scenarios:"):
+        assert header in lines
+
+
+def test_plugins_json_parses():
+    res = runner().invoke(cli, ["plugins", "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    rows = {(r["kind"], r["name"]): r for r in data["plugins"]}
+    assert ("simulator", "drake") in rows and ("scenario", "static") in rows and ("scenario", "shifting") in rows
+    assert rows[("simulator", "drake")]["distribution"] == "beerpong-sim-drake"
+    assert rows[("simulator", "drake")]["version"] == _dist_version("beerpong-sim-drake")
+    assert rows[("scenario", "static")]["distribution"] == "beerpong-core"
+    for r in data["plugins"]:
+        assert set(r) >= {"kind", "name", "distribution", "version", "plugin", "description"}
+    assert data["broken"] == []
+
+
+def test_plugins_subprocess(subprocess_env):
+    res = run_module(["plugins", "--json"], env=subprocess_env)
+    assert res.returncode == 0, res.stderr
+    names = {r["name"] for r in json.loads(res.stdout)["plugins"]}
+    assert {"drake", "static", "shifting"} <= names
+
+
+# -------------------------------------------------------------------- throw
+def test_throw_json_subprocess(subprocess_env):
+    _needs_drake()
+    res = run_module(["throw", "--json"], env=subprocess_env)
+    assert res.returncode == 0, res.stderr
+    r = Rollout.from_dict(json.loads(res.stdout))
+    assert r.status == "ok"
+    assert r.parameters.shape == (15,) and r.released
+    from beerpong_sim_drake.config import DrakeSimConfig
+
+    assert r.cup_position[1] == DrakeSimConfig().default_cup  # no --cup: the simulator's default
+    assert "Traceback" not in res.stderr
+
+
+@pytest.fixture(scope="module")
+def param_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("params")
+    files = {
+        "json_list": json.dumps(PARAMS),
+        "json_object": json.dumps({"parameters": PARAMS, "note": "from a learner"}),
+        "whitespace": "\n".join(" ".join(repr(x) for x in PARAMS[i:i + 5]) for i in range(0, 15, 5)) + "\n",
+        "commas": ", ".join(repr(x) for x in PARAMS),
+    }
+    out = {}
+    for name, text in files.items():
+        p = d / f"{name}.txt"
+        p.write_text(text)
+        out[name] = p
+    return out
+
+
+def test_throw_params_file_formats_agree(param_files):
+    _needs_drake()
+    results = {}
+    for name, path in param_files.items():
+        res = runner().invoke(cli, ["throw", "--params", str(path), "--cup", "3.0", "--json"])
+        assert res.exit_code == 0, (name, res.output)
+        results[name] = Rollout.from_dict(json.loads(res.stdout))
+    first = results["json_list"]
+    assert first.parameters.tolist() == PARAMS
+    assert first.cup_position[1] == 3.0
+    for name, r in results.items():
+        assert r == first, name
+
+
+def test_throw_params_human_output_names_the_file(param_files):
+    _needs_drake()
+    res = runner().invoke(cli, ["throw", "--params", str(param_files["json_object"])])
+    assert res.exit_code == 0, res.output
+    assert str(param_files["json_object"]) in res.output and "reward" in res.output
+
+
+BAD_PARAMS = {
+    "missing": None,
+    "fourteen": json.dumps(PARAMS[:14]),
+    "fourteen_text": " ".join(map(str, PARAMS[:14])),
+    "nan": json.dumps(PARAMS[:14] + [math.nan]),  # json writes NaN, which json.loads reads
+    "nan_text": " ".join(map(str, PARAMS[:14])) + " nan",
+    "not_numbers": json.dumps(["a"] * 15),
+    "text": "these are not numbers\n",
+    "object_without_key": json.dumps({"theta": PARAMS}),
+    "nested": json.dumps([PARAMS]),
+    "empty": "",
+}
+
+
+def _bad_file(tmp_path, name):
+    path = tmp_path / f"{name}.json"
+    if BAD_PARAMS[name] is not None:
+        path.write_text(BAD_PARAMS[name])
+    return path
+
+
+@pytest.mark.parametrize("name", sorted(BAD_PARAMS))
+def test_throw_bad_params_file_is_a_clean_error(tmp_path, name):
+    _needs_drake()  # bp throw builds the (lazy) simulator object, which imports pydrake, before reading the file
+    path = _bad_file(tmp_path, name)
+    res = runner().invoke(cli, ["throw", "--params", str(path)])
+    assert res.exit_code == 2, (res.exit_code, res.output, res.exception)
+    assert "Error:" in res.stderr and "fix:" in res.stderr, res.stderr
+    assert "Traceback" not in res.output
+    assert res.stdout == ""
+
+
+@pytest.mark.parametrize("name", ["missing", "nan", "object_without_key"])
+def test_throw_bad_params_file_subprocess(tmp_path, subprocess_env, name):
+    _needs_drake()
+    path = _bad_file(tmp_path, name)
+    res = run_module(["throw", "--params", str(path)], env=subprocess_env)
+    assert res.returncode == 2, (res.returncode, res.stdout, res.stderr)
+    assert "Error:" in res.stderr and "fix:" in res.stderr
+    assert "Traceback" not in res.stderr and "Traceback" not in res.stdout
+    if name == "missing":
+        assert str(path) in res.stderr and "does not exist" in res.stderr
+
+
+@pytest.mark.parametrize("cup", ["99", "-1", "nan", "1.5"])
+def test_throw_cup_out_of_range_is_a_clean_error(cup):
+    _needs_drake()
+    res = runner().invoke(cli, ["throw", "--cup", cup])
+    assert res.exit_code == 2, res.output
+    assert "Error:" in res.stderr and "outside the scene's range" in res.stderr and "fix:" in res.stderr
+
+
+def test_throw_cup_out_of_range_subprocess(subprocess_env):
+    _needs_drake()
+    res = run_module(["throw", "--cup", "99"], env=subprocess_env)
+    assert res.returncode == 2
+    assert "Error:" in res.stderr and "99" in res.stderr and "between" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_throw_params_and_init_seed_conflict(param_files):
+    res = runner().invoke(cli, ["throw", "--params", str(param_files["json_list"]), "--init-seed", "1"])
+    assert res.exit_code == 2 and "Error:" in res.stderr
+
+
+def test_throw_unknown_simulator_is_a_clean_error():
+    res = runner().invoke(cli, ["throw", "--sim", "bullet"])
+    assert res.exit_code == 2
+    assert "bullet" in res.stderr and "drake" in res.stderr and "fix:" in res.stderr
+
+
+def test_throw_human_output():
+    _needs_drake()
+    res = runner().invoke(cli, ["throw", "--init-seed", "3", "--cup", "3.0"])
+    assert res.exit_code == 0, res.output
+    for word in ("release", "bounces", "reward", "success"):
+        assert word in res.stdout, word
+    assert "paper initialisation, seed 3" in res.stdout
+    assert "+3.000" in res.stdout  # the cup position
+
+
+@pytest.mark.skipif(not BP_SCRIPT.exists(), reason=f"no bp script next to {sys.executable}")
+def test_bp_script_throw_trajectory_json(subprocess_env):
+    _needs_drake()
+    res = subprocess.run([str(BP_SCRIPT), "throw", "--init-seed", "2", "--trajectory", "--json"], capture_output=True,
+                         text=True, env=subprocess_env, timeout=120)
+    assert res.returncode == 0, res.stderr
+    r = Rollout.from_dict(json.loads(res.stdout))
+    assert r.ball_trajectory is not None and r.ball_trajectory.shape[1] == 4
+    assert r.ball_trajectory[0, 0] == pytest.approx(r.release_time, abs=1e-6)

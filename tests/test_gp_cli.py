@@ -1,0 +1,237 @@
+"""Tests of the ``bp gp`` commands (beerpong_learners.gp_cli) on a real store.
+
+The store comes from one short real ``bp learn --plugin power --rollouts 20``
+run (session fixture).  ``bp gp fit`` must report hyperparameters and
+held-out metrics and save a model that ``GaussianProcess.load`` reads and
+``bp learn --plugin osp --gp`` starts from; ``bp gp plot`` must write a PNG;
+too little data and files that are not stores are user errors (exit 2).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from beerpong_core.cli import cli
+from beerpong_core.rollout import Rollout
+from beerpong_core.store import RolloutStore, open_store
+
+pytestmark = pytest.mark.drake
+pytest.importorskip("pydrake")
+pytest.importorskip("beerpong_sim_drake")
+pytest.importorskip("beerpong_learners")
+
+from beerpong_learners.gp import GaussianProcess  # noqa: E402
+from beerpong_learners.osp import model_target  # noqa: E402
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def bp(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
+
+
+def assert_user_error(result, *fragments: str) -> str:
+    out = result.output
+    assert result.exit_code == 2, (result.exit_code, out, result.exception)
+    assert isinstance(result.exception, SystemExit), repr(result.exception)
+    assert "Error:" in out and "Traceback" not in out, out
+    for f in fragments:
+        assert f in out, (f, out)
+    return out
+
+
+def last_json(result) -> dict:
+    assert result.exit_code == 0, (result.output, result.exception)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+
+
+@pytest.fixture(scope="session")
+def power_store(tmp_path_factory) -> Path:
+    """A real store: ``bp learn --plugin power --rollouts 20`` (two PoWER updates at the default cup)."""
+    out = tmp_path_factory.mktemp("gp-data") / "power20.h5"
+    summary = last_json(bp("learn", "--plugin", "power", "--rollouts", "20", "--seed", "2", "--out", out,
+                           "--quiet", "--json"))
+    assert summary["rollouts"] == 20
+    return out
+
+
+@pytest.fixture(scope="session")
+def fitted(power_store, tmp_path_factory):
+    """``bp gp fit STORE --out MODEL.h5 --json``: (model path, report)."""
+    model = tmp_path_factory.mktemp("gp-model") / "model.h5"
+    report = last_json(bp("gp", "fit", power_store, "--out", model, "--json"))
+    return model, report
+
+
+def test_gp_fit_reports_hyperparameters_and_heldout_metrics(fitted):
+    model, report = fitted
+    assert report["n_train"] == 16  # 20 rollouts, 20 % held out
+    assert report["signal_variance"] > 0 and math.isfinite(report["signal_variance"])
+    assert report["noise_std"] > 0 and math.isfinite(report["noise_std"])
+    assert len(report["length_scales"]) == 15 and all(v > 0 and math.isfinite(v) for v in report["length_scales"])
+    h = report["heldout"]
+    assert h["n"] == 4
+    assert math.isfinite(h["rmse"]) and h["rmse"] >= 0 and math.isfinite(h["msll"])
+    assert 0.0 <= h["within_1std"] <= h["within_2std"] <= 1.0
+    assert report["saved"] == str(model)
+
+
+def test_the_saved_model_loads_with_every_rollout_and_the_fitted_hyperparameters(fitted, power_store):
+    model, report = fitted
+    gp = GaussianProcess.load(model)
+    with open_store(power_store) as store:
+        rollouts = store.rollouts()
+    X = np.array([r.parameters for r in rollouts])
+    y = np.array([model_target(r) for r in rollouts])
+    np.testing.assert_array_equal(gp.X_, X)  # the saved model uses all 20, not only the 16 training rollouts
+    np.testing.assert_array_equal(gp.y_, y)
+    assert gp.signal_variance_ == pytest.approx(report["signal_variance"], rel=1e-9)
+    # length-scales are kept in original units, except where that leaves the bounds, which are in the
+    # GP's normalised units: re-normalised on all 20 rollouts, a length-scale at the upper bound stays there
+    internal = np.exp(gp.log_params_[1:-1])
+    at_bound = np.isclose(internal, gp.length_scale_bounds[1], rtol=1e-9)
+    np.testing.assert_allclose(gp.length_scales_[~at_bound], np.array(report["length_scales"])[~at_bound], rtol=1e-9)
+    assert np.all(gp.length_scales_[at_bound] <= np.array(report["length_scales"])[at_bound] * (1 + 1e-9))
+    # (the same for the noise: at its floor, which is in normalised units, it moves with the normalisation)
+    if np.exp(gp.log_params_[-1]) > gp.noise_floor * (1 + 1e-9):
+        assert math.sqrt(gp.noise_variance_) == pytest.approx(report["noise_std"], rel=1e-9)
+    mu, var = gp.predict(X)
+    assert mu.shape == var.shape == (20,) and np.all(np.isfinite(mu)) and np.all(var >= 0)
+    # a model conditioned on the data reproduces it about as well as its noise says
+    assert np.sqrt(np.mean((mu - y) ** 2)) <= max(3 * math.sqrt(gp.noise_variance_), 0.05 * np.std(y)) + 1e-6
+
+
+def test_gp_fit_is_deterministic_for_a_seed(power_store, fitted):
+    again = last_json(bp("gp", "fit", power_store, "--json"))
+    _, report = fitted
+    assert "saved" not in again
+    for k in ("n_train", "signal_variance", "noise_std", "length_scales", "heldout"):
+        assert again[k] == report[k], k
+
+
+def test_gp_fit_human_output(power_store):
+    result = bp("gp", "fit", power_store, "--holdout", "0.25")
+    assert result.exit_code == 0, result.output
+    assert "fitted on 15 rollouts" in result.output
+    assert "length-scales:" in result.output and "held out 5: RMSE" in result.output
+
+
+def test_osp_learns_from_the_saved_model(fitted, tmp_path):
+    model, _ = fitted
+    out = tmp_path / "osp.h5"
+    summary = last_json(bp("learn", "--plugin", "osp", "--gp", model, "--rollouts", "3", "--out", out, "--quiet",
+                           "--json"))
+    assert summary["rollouts"] == 3 and summary["updates"] == 3 and summary["learner"] == "osp"
+    with open_store(out) as store:
+        (run,) = store.runs()
+        rollouts = store.rollouts()
+    assert run.metadata["extra"]["gp_model"] == str(model) and run.closed
+    assert len(rollouts) == 3
+    assert all(np.all(np.isfinite(r.parameters)) for r in rollouts)
+    # the first throw is planned from the model's 20 points, not the paper's initial guess
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    theta0 = DrakeWamSimulator().initial_parameters(np.random.default_rng(0))
+    assert not np.array_equal(rollouts[0].parameters, theta0)
+
+
+def test_learn_refuses_a_file_that_is_not_a_gp_model(power_store, tmp_path):
+    text = tmp_path / "model.txt"
+    text.write_text("no model here\n")
+    for bad in (text, power_store, tmp_path / "missing.h5"):
+        assert_user_error(bp("learn", "--plugin", "osp", "--gp", bad, "--rollouts", "1", "--out", tmp_path / "o.h5",
+                             "--quiet"), "is not a beerpong GP model file")
+    assert not (tmp_path / "o.h5").exists()
+
+
+def test_gp_plot_writes_a_png(power_store, tmp_path):
+    pytest.importorskip("matplotlib")
+    png = tmp_path / "x.png"
+    result = bp("gp", "plot", power_store, "--out", png)
+    assert result.exit_code == 0, (result.output, result.exception)
+    assert f"wrote {png}" in result.output
+    data = png.read_bytes()
+    assert data[:8] == PNG_SIGNATURE and len(data) > 1000
+    assert data[12:16] == b"IHDR"
+
+
+def test_gp_fit_as_a_subprocess(power_store, tmp_path, subprocess_env):
+    """The plugin's command group is found by a fresh ``bp`` process too."""
+    proc = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "gp", "fit", str(power_store), "--json"],
+                          cwd=tmp_path, env=subprocess_env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["n_train"] == 16 and "heldout" in report
+    proc = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "gp", "fit", str(tmp_path / "nope.h5")],
+                          cwd=tmp_path, env=subprocess_env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "does not exist" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def _store_with(path: Path, rollouts, simulator_config=None) -> Path:
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    config = dict(DrakeWamSimulator().config()) if simulator_config is None else simulator_config
+    with RolloutStore.create_run(path, learner="power", learner_params={}, scenario="static",
+                                 scenario_config={"cup": 2.8}, simulator="drake", simulator_config=config,
+                                 seed=0) as run:
+        for j, r in enumerate(rollouts):
+            run.append(r, iteration=0, sample=j)
+    return path
+
+
+def test_gp_fit_on_two_rollouts_is_a_user_error(power_store, tmp_path):
+    with open_store(power_store) as store:
+        two = store.rollouts()[:2]
+    small = _store_with(tmp_path / "two.h5", two)
+    assert_user_error(bp("gp", "fit", small), "only 2 usable rollouts", "at least 3")
+    assert_user_error(bp("gp", "plot", small, "--out", tmp_path / "p.png"), "only 2 usable rollouts")
+    assert not (tmp_path / "p.png").exists()
+
+
+def test_gp_fit_on_files_that_are_not_stores(tmp_path):
+    text = tmp_path / "notes.txt"
+    text.write_text("hello\n")
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["x"] = np.zeros(3)
+    empty = tmp_path / "empty.h5"
+    empty.write_bytes(b"")
+    for path, fragment in ((text, "not an HDF5 file"), (foreign, "not a beerpong rollout store"),
+                           (empty, "empty"), (tmp_path / "missing.h5", "does not exist")):
+        assert_user_error(bp("gp", "fit", path), fragment)
+        assert_user_error(bp("gp", "fit", path, "--out", tmp_path / "m.h5"), fragment)
+    assert not (tmp_path / "m.h5").exists()
+
+
+def test_gp_fit_refuses_mixed_simulator_configurations(power_store, tmp_path):
+    with open_store(power_store) as store:
+        some = store.rollouts()[:3]
+    other = _store_with(tmp_path / "other.h5", some, simulator_config={"other": 1})
+    assert_user_error(bp("gp", "fit", power_store, other), "2 simulator configurations", "--allow-mixed-sim")
+    report = last_json(bp("gp", "fit", power_store, other, "--allow-mixed-sim", "--json"))
+    assert report["n_train"] == 18  # 23 rollouts, 5 held out
+
+
+def test_gp_fit_skips_rollouts_with_invalid_parameters(power_store, tmp_path):
+    with open_store(power_store) as store:
+        good = store.rollouts()[:6]
+    bad = Rollout(parameters=np.full(15, np.nan), cup_position=good[0].cup_position, reward=0.0,
+                  status="invalid_parameters")
+    path = _store_with(tmp_path / "with-invalid.h5", good + [bad])
+    result = bp("gp", "fit", path, "--json")
+    assert result.exit_code in (0, 2), (result.exit_code, repr(result.exception))
+    assert "Traceback" not in result.output

@@ -1,0 +1,438 @@
+"""Tests of the built-in learners (beerpong_learners: FD, PoWER, One Step PILCO).
+
+FD and PoWER are checked on their update formulas with numbers worked out by
+hand and on synthetic rewards told through the ask/tell interface.  OSP is
+checked end to end on a test-only simulator whose second bounce ``d2`` is a
+known smooth function of the parameters, so "did it find the cup" has an exact
+answer without Drake: cold start from the paper's initialisation, warm start
+from rollouts at other cups, and the shifting cup through ``run_learning``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+
+import numpy as np
+import pytest
+
+from beerpong_core.dmp import paper_initial_parameters
+from beerpong_core.learning import run_learning
+from beerpong_core.protocols import Learner, Simulator
+from beerpong_core.rollout import Bounce, Rollout
+from beerpong_core.scenarios import ShiftingScenario, StaticScenario
+from beerpong_learners.fd import FiniteDifferenceLearner, least_squares_gradient
+from beerpong_learners.osp import OneStepPilco, model_target
+from beerpong_learners.osp_objective import objective_mu_var_and_grad
+from beerpong_learners.power import PowerLearner, power_update
+
+P = 15
+CUP = np.array([0.0, 2.8, 0.804])
+WIDE = (np.full(P, -10.0), np.full(P, 10.0))
+
+
+def told(learner, rewards_of, cup=CUP):
+    """One ask/tell round with synthetic rewards; returns the rollouts told."""
+    batch = learner.ask(cup)
+    rollouts = [Rollout(parameters=p, cup_position=cup, reward=rewards_of(p)) for p in batch]
+    learner.tell(rollouts)
+    return rollouts
+
+
+def in_turn(*rewards):
+    """A reward function that returns ``rewards`` one after the other, whatever the parameters."""
+    values = iter(rewards)
+    return lambda _params: next(values)
+
+
+# --------------------------------------------------------------- test simulator
+class SmoothD2Simulator:
+    """A test-only simulator: the second bounce lands at a known, smooth ``d2(theta)``.
+
+    ``d2 = offset + a . (theta - theta_ref) + wiggle * sin(w . (theta - theta_ref))``
+    (a mildly nonlinear function, ``|a| = slope`` m/rad, ``|w| = 1``).  Every
+    throw is released and bounces twice, first half way, then at ``y = d2``;
+    the reward is ``exp(-(d2 - cup_y)^2 / (2 b))`` and it is a success when
+    ``|d2 - cup_y| < 0.02`` m.
+    """
+
+    name = "test-smooth-d2"
+    n_params = P
+    cup_range = (2.0, 3.7)
+    default_cup = 2.8
+    table_z = 0.8
+    tolerance = 0.02
+
+    def __init__(self, offset: float = 2.5, slope: float = 2.0, wiggle: float = 0.05, b: float = 0.01,
+                 seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        self.a = rng.normal(size=P)
+        self.a *= slope / np.linalg.norm(self.a)  # (P,)
+        self.w = rng.normal(size=P)
+        self.w /= np.linalg.norm(self.w)  # (P,)
+        self.offset, self.slope, self.wiggle, self.b = offset, slope, wiggle, b
+        self.theta_ref = np.r_[1.25, 1.2, np.zeros(P - 2)]  # the mean of the paper's initialisation
+        self.calls = 0
+
+    def d2_of(self, theta) -> float:
+        x = np.asarray(theta, dtype=float) - self.theta_ref
+        return float(self.offset + self.a @ x + self.wiggle * math.sin(self.w @ x))
+
+    def cup_position(self, distance: float) -> np.ndarray:
+        return np.array([0.0, float(distance), self.table_z])
+
+    def simulate(self, params, cup_position, *, record_trajectory: bool = False) -> Rollout:
+        self.calls += 1
+        p = np.asarray(params, dtype=float)
+        cup = np.asarray(cup_position, dtype=float)
+        if p.shape != (P,) or not np.all(np.isfinite(p)):
+            return Rollout(parameters=np.full(P, np.nan), cup_position=cup, reward=0.0, status="invalid_parameters")
+        d2 = self.d2_of(p)
+        err = d2 - cup[1]
+        z = self.table_z + 0.02
+        hit = abs(err) < self.tolerance
+        bounces = (Bounce(0.40, [0.0, 0.5 * d2, z], "table"), Bounce(0.70, [0.0, d2, z], "cup_bottom" if hit else "table"))
+        traj = np.array([[0.05, 0.0, 0.0, 1.0], [0.70, 0.0, d2, z]], dtype=np.float32) if record_trajectory else None
+        return Rollout(parameters=p, cup_position=cup, reward=math.exp(-err**2 / (2 * self.b)), status="ok",
+                       success=hit, delta=err**2, dist2_bottom=err**2, dist2_mid=err**2, dist2_top=err**2,
+                       bounces=bounces, release_time=0.05, release_position=[0.0, 0.0, 1.0],
+                       release_velocity=[0.0, 4.0, 1.0], final_position=[0.0, d2, z], end_time=1.0,
+                       ball_trajectory=traj)
+
+    def config(self):
+        return {"offset": self.offset, "slope": self.slope, "wiggle": self.wiggle, "b": self.b}
+
+    def initial_parameters(self, rng: np.random.Generator) -> np.ndarray:
+        return paper_initial_parameters(rng, 4)
+
+    def parameter_bounds(self):
+        return np.r_[-1.0, -1.0, -2.0, np.full(P - 3, -2.0)], np.r_[3.0, 3.0, 2.0, np.full(P - 3, 2.0)]
+
+
+@pytest.fixture(scope="module")
+def toy():
+    return SmoothD2Simulator()
+
+
+def test_the_test_simulator_is_a_simulator(toy):
+    assert isinstance(toy, Simulator)
+    rng = np.random.default_rng(0)
+    theta = toy.initial_parameters(rng)
+    r = toy.simulate(theta, toy.cup_position(2.8))
+    assert r.d2 == toy.d2_of(theta) and r.n_bounces == 2 and r.released
+    assert model_target(r) == r.d2
+    assert toy.simulate(theta, toy.cup_position(2.8)) == r  # deterministic
+    # success exactly when |d2 - t| < 0.02, reward the Gaussian of the miss
+    assert toy.simulate(theta, toy.cup_position(r.d2 + 0.019)).success
+    miss = toy.simulate(theta, toy.cup_position(r.d2 + 0.021))
+    assert not miss.success and miss.reward == pytest.approx(math.exp(-0.021**2 / 0.02))
+    assert toy.simulate(np.full(P, np.nan), toy.cup_position(2.8)).status == "invalid_parameters"
+
+
+@pytest.mark.parametrize("cls", [FiniteDifferenceLearner, PowerLearner, OneStepPilco])
+def test_learners_declare_their_hyperparameters(cls):
+    """``hyperparameters`` (what ``--set`` validates) names exactly the ``__init__`` keywords, with their types."""
+    learner = cls()
+    assert isinstance(learner, Learner)
+    sig = inspect.signature(cls.__init__)
+    names = [n for n in sig.parameters if n != "self"]
+    assert sorted(cls.hyperparameters) == sorted(names)
+    for n in names:
+        default = sig.parameters[n].default
+        assert isinstance(default, cls.hyperparameters[n]), (n, default)
+    assert cls(**learner.get_params()).get_params() == learner.get_params()
+
+
+# --------------------------------------------------------------------------- FD
+@pytest.mark.parametrize("seed", range(5))
+def test_least_squares_gradient_is_exact_on_a_linear_reward(seed):
+    rng = np.random.default_rng(seed)
+    a, c = rng.normal(size=P), float(rng.normal())
+    theta = rng.normal(size=P)
+    deltas = 0.01 * rng.normal(size=(20, P))  # (20, 15)
+    rewards = (theta + deltas) @ a + c  # r = a . theta_i + c
+    grad, r0 = least_squares_gradient(deltas, rewards)
+    np.testing.assert_allclose(grad, a, rtol=0, atol=1e-9)
+    assert r0 == pytest.approx(a @ theta + c, abs=1e-11)  # the intercept: the reward of theta itself
+
+
+def test_fd_improves_a_concave_reward():
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=P)
+    u /= np.linalg.norm(u)
+    theta0 = 0.3 * rng.normal(size=P)
+    target = theta0 + 0.5 * u
+
+    def reward(p):
+        return 1.0 - float(np.sum((p - target) ** 2))
+
+    fd = FiniteDifferenceLearner()
+    assert fd.batch_size == 20
+    fd.setup(P, WIDE, theta0, seed=0)
+    for _ in range(15):
+        rollouts = told(fd, reward)
+        assert len(rollouts) == 20
+    assert fd.n_updates_ == 15
+    assert reward(theta0) == pytest.approx(0.75)
+    assert reward(fd.theta_) > 0.99
+    assert np.linalg.norm(fd.theta_ - target) < 0.1
+    # the normalised step: never more than step_size per update
+    assert np.linalg.norm(fd.theta_ - theta0) <= 15 * fd.step_size + 1e-12
+    assert fd.reward_estimate_ == pytest.approx(reward(fd.theta_), abs=0.02)
+
+
+@pytest.mark.parametrize("r, expected_in_sigma0", [
+    (0.0, 10.0), (-3.0, 10.0), (0.5, 10.0), (2.0 / 3.0, 10.0), (0.7, 9.0), (0.9, 3.0), (0.99, 0.3), (1.0, 0.0),
+    (1.7, 0.0),
+])
+def test_fd_exploration_follows_the_paper_rule(r, expected_in_sigma0):
+    """sigma = min(30 (1 - r) sigma0, 10 sigma0), r the estimated reward clipped to [0, 1]."""
+    for sigma0 in (0.01, 0.003):
+        fd = FiniteDifferenceLearner(sigma0=sigma0)
+        fd.setup(P, WIDE, np.zeros(P), seed=0)
+        fd.reward_estimate_ = r
+        assert fd.exploration_std() == pytest.approx(expected_in_sigma0 * sigma0, abs=1e-15)
+
+
+def test_fd_samples_are_drawn_with_that_std_and_a_flat_batch_keeps_the_mean():
+    fd = FiniteDifferenceLearner(sigma0=0.01)
+    theta0 = np.linspace(-0.5, 0.5, P)
+    fd.setup(P, WIDE, theta0, seed=3)
+    batch = fd.ask(CUP)  # r = 0 at the start: sigma = 10 sigma0 = 0.1
+    assert batch.shape == (20, P)
+    assert np.std(batch - theta0) == pytest.approx(0.1, rel=0.15)
+    fd.tell([Rollout(parameters=p, cup_position=CUP, reward=0.0) for p in batch])  # no second bounce anywhere
+    np.testing.assert_array_equal(fd.theta_, theta0)
+    assert fd.exploration_std() == pytest.approx(0.1)
+    fd.reward_estimate_ = 0.9
+    batch = fd.ask(CUP)
+    assert np.std(batch - theta0) == pytest.approx(0.03, rel=0.15)
+
+
+# ------------------------------------------------------------------------ PoWER
+def test_power_update_on_a_worked_example():
+    theta = np.array([0.0, 0.0])
+    samples = np.array([[1.0, 0.0], [0.0, 2.0]])
+    # theta + (1 * [1, 0] + 3 * [0, 2]) / 4
+    np.testing.assert_allclose(power_update(theta, samples, np.array([1.0, 3.0])), [0.25, 1.5], rtol=0, atol=1e-15)
+    theta = np.array([1.0, -1.0])
+    samples = np.array([[2.0, -1.0], [1.0, 1.0], [0.0, 0.0]])
+    # eps = [1, 0], [0, 2], [-1, 1]; weights 0.5, 0.25, 0.25: [0.5 - 0.25, 0.5 + 0.25] / 1
+    np.testing.assert_allclose(power_update(theta, samples, np.array([0.5, 0.25, 0.25])), [1.25, -0.25],
+                               rtol=0, atol=1e-15)
+    # only the ratio of the weights matters
+    np.testing.assert_allclose(power_update(theta, samples, np.array([2.0, 1.0, 1.0])), [1.25, -0.25],
+                               rtol=0, atol=1e-15)
+    # all weights 0: unchanged (and a copy)
+    out = power_update(theta, samples, np.zeros(3))
+    np.testing.assert_array_equal(out, theta)
+    assert out is not theta
+
+
+@pytest.mark.parametrize("R, expected", [(0.0, 1 / 40), (-1.0, 1 / 40), (0.6, 0.01), (0.9, 0.0025), (0.95, 0.002), (0.99, 0.002),
+                                         (1.0, 0.002), (2.0, 0.002)])
+def test_power_exploration_is_one_minus_reward_over_forty_with_a_floor(R, expected):
+    power = PowerLearner()
+    power.setup(P, WIDE, np.zeros(P), seed=0)
+    power.current_reward_ = R
+    assert power.exploration_std() == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_power_moves_toward_the_optimum_of_a_toy_reward(seed):
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=P)
+    u /= np.linalg.norm(u)
+    theta0 = 0.3 * rng.normal(size=P)
+    target = theta0 + 0.4 * u
+
+    def reward(p):  # exp(-|theta - theta*|^2), in units where the optimum is 0.4 / sqrt(0.1) away
+        return float(np.exp(-np.sum((p - target) ** 2) / 0.1))
+
+    power = PowerLearner()
+    assert power.batch_size == 10
+    power.setup(P, WIDE, theta0, seed=seed)
+    for _ in range(40):
+        told(power, reward)
+    step = power.theta_ - theta0
+    assert reward(power.theta_) > 2 * reward(theta0)
+    assert np.linalg.norm(power.theta_ - target) < 0.75 * 0.4
+    assert step @ u / np.linalg.norm(step) > 0.7  # mostly along the way to theta*
+
+
+def test_power_reuses_past_rollouts_above_the_current_reward_weighted_by_the_excess():
+    power = PowerLearner(n_samples=2, reuse_fraction=1.0)  # every past rollout at this cup is a candidate
+    theta0 = np.zeros(P)
+    power.setup(P, WIDE, theta0, seed=1)
+    first = told(power, in_turn(0.8, 0.2))
+    s1, s2 = (r.parameters for r in first)
+    theta1 = theta0 + (0.8 * (s1 - theta0) + 0.2 * (s2 - theta0)) / 1.0  # nothing to reuse yet
+    np.testing.assert_allclose(power.theta_, theta1, rtol=0, atol=1e-14)
+    assert power.reused_ == []
+    assert power.current_reward_ == pytest.approx(0.5)
+    second = told(power, in_turn(0.1, 0.3))
+    t1, t2 = (r.parameters for r in second)
+    # R = 0.5: the 0.8 rollout is reused with weight 0.8 - 0.5; the 0.2 one (below R) is not
+    assert power.reused_ == [first[0]]
+    expected = theta1 + (0.1 * (t1 - theta1) + 0.3 * (t2 - theta1) + 0.3 * (s1 - theta1)) / (0.1 + 0.3 + 0.3)
+    np.testing.assert_allclose(power.theta_, expected, rtol=0, atol=1e-14)
+    assert power.current_reward_ == pytest.approx(0.2)
+
+
+def test_power_does_not_reuse_a_rollout_below_the_current_reward():
+    power = PowerLearner(n_samples=2, reuse_fraction=1.0)
+    power.setup(P, WIDE, np.zeros(P), seed=2)
+    first = told(power, in_turn(0.4, 0.4))  # R becomes 0.4
+    theta1 = power.theta_.copy()
+    second = told(power, in_turn(0.9, 0.7))  # the past best, 0.4, does not beat R = 0.4
+    assert power.reused_ == []
+    t1, t2 = (r.parameters for r in second)
+    np.testing.assert_allclose(power.theta_, theta1 + (0.9 * (t1 - theta1) + 0.7 * (t2 - theta1)) / 1.6,
+                               rtol=0, atol=1e-14)
+    assert power.current_reward_ == pytest.approx(0.8)
+    third = told(power, in_turn(0.1, 0.1))  # R = 0.8: of the past (0.4, 0.4, 0.9, 0.7) only 0.9 is reused
+    assert power.reused_ == [second[0]]
+    assert first[0] not in power.reused_ and first[1] not in power.reused_
+
+
+def test_power_does_not_reuse_rollouts_at_another_cup():
+    power = PowerLearner(n_samples=2, reuse_fraction=1.0)
+    power.setup(P, WIDE, np.zeros(P), seed=3)
+    told(power, in_turn(0.8, 0.2), cup=CUP)
+    theta1 = power.theta_.copy()
+    other = CUP + np.array([0.0, 0.4, 0.0])
+    second = told(power, in_turn(0.1, 0.3), cup=other)  # the 0.8 at the old cup says nothing here
+    assert power.reused_ == []
+    t1, t2 = (r.parameters for r in second)
+    np.testing.assert_allclose(power.theta_, theta1 + (0.1 * (t1 - theta1) + 0.3 * (t2 - theta1)) / 0.4,
+                               rtol=0, atol=1e-14)
+    # back at the first cup, its rollouts are candidates again (R = 0.2 now)
+    told(power, in_turn(0.05, 0.05), cup=CUP)
+    assert [r.reward for r in power.reused_] == [0.8]
+
+
+# -------------------------------------------------------------------------- OSP
+G = 9.81  # m/s^2
+
+
+def _flight(p1, v, until):
+    """Ball position ``until`` s after a bounce at ``p1`` leaving with velocity ``v`` = (vy, vz), no drag."""
+    vy, vz = v
+    return np.array([0.0, p1[1] + vy * until, p1[2] + vz * until - 0.5 * G * until**2])
+
+
+def test_model_target_cases():
+    """The d2 the GP learns (osp.py's module docstring), case by case, with numbers worked out by hand."""
+    cup = CUP
+    b1 = Bounce(0.4, [0.0, 1.4, 0.82], "table")
+    t_down = 2 * 2.0 / G  # leaving b1 with (vy, vz) = (3, 2) m/s, the ball is back at z = 0.82 after 4/g s
+    b2 = Bounce(0.4 + t_down, _flight(b1.position, (3.0, 2.0), t_down), "table")
+    full = Rollout(parameters=np.zeros(P), cup_position=cup, reward=0.5, release_time=0.1,
+                   bounces=(b1, b2, Bounce(1.1, [0, 3.2, 0.82], "table")), final_position=[0.0, 3.3, 0.0],
+                   end_time=1.2)
+    # >= 2 bounces, the first on the table: the second bounce's y, whatever came after
+    assert model_target(full) == full.d2 == pytest.approx(1.4 + 3.0 * t_down)
+    # ... wherever the second one was
+    on_rim = full.replace(bounces=(b1, Bounce(b2.time, b2.position, "cup_rim")))
+    assert model_target(on_rim) == on_rim.d2
+    # released, one table bounce, the episode over before the second (a lob): where that flight comes down
+    lob = full.replace(bounces=(b1,), reward=0.0, end_time=0.6, final_position=_flight(b1.position, (3.0, 2.0), 0.2))
+    assert model_target(lob) == pytest.approx(1.4 + 3.0 * t_down, abs=1e-9)
+    # first contact with the cup: against the rule, 0 like a failure; with the floor: where it came down
+    assert model_target(full.replace(bounces=(Bounce(0.5, [0, 2.8, 0.82], "cup_bottom"), b2))) == 0.0
+    assert model_target(full.replace(bounces=(Bounce(0.5, [0, 4.1, 0.02], "floor"),))) == 4.1
+    # no bounce at all, never released, not simulated, solver failure: 0
+    assert model_target(full.replace(bounces=(), final_position=[0.0, 1.9, 0.9])) == 0.0
+    for status in ("no_release", "invalid_parameters", "solver_failed"):
+        assert model_target(full.replace(status=status)) == 0.0, status
+    assert model_target(Rollout(parameters=np.zeros(P), cup_position=cup, reward=0.0, status="no_release")) == 0.0
+    assert model_target(Rollout(parameters=np.zeros(P), cup_position=cup, reward=0.0)) == 0.0  # never released
+    # a clipped motion was simulated: its outcome counts
+    assert model_target(full.replace(status="joint_limit", flags=("position_clipped",))) == full.d2
+    # target="rim": where the flight after the first bounce comes down through the rim plane
+    rim_z = cup[2] + 0.12
+    t_rim = max(np.roots([-0.5 * G, 2.0, 0.82 - rim_z]).real)  # the later root: on the way down
+    assert model_target(full, target="rim", rim_height=0.12) == pytest.approx(1.4 + 3.0 * t_rim, abs=1e-9)
+    assert model_target(full, target="rim", rim_height=5.0) == 0.0  # never that high
+
+
+def osp_rollouts_to_success(sim, seed: int, target: float, prior=(), limit: int = 25) -> int | None:
+    """1-based index of OSP's first success at ``target`` (None within ``limit``), from the paper's init."""
+    learner = OneStepPilco()
+    learner.setup(P, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
+    if prior:
+        learner.warm_start(list(prior))
+    cup = sim.cup_position(target)
+    for i in range(limit):
+        batch = learner.ask(cup)
+        assert batch.shape == (1, P)
+        r = sim.simulate(batch[0], cup)
+        learner.tell([r])
+        if r.success:
+            return i + 1
+    return None
+
+
+@pytest.mark.parametrize("seed, target", [(0, 2.4), (1, 3.3), (2, 2.9), (3, 2.4)])
+def test_osp_finds_the_cup_from_the_paper_initialisation(toy, seed, target):
+    n = osp_rollouts_to_success(toy, seed, target, limit=15)
+    assert n is not None and n <= 15
+
+
+def test_osp_warm_started_at_other_cups_reaches_a_new_cup_faster(toy):
+    target = 2.5
+    for seed in range(3):
+        rng = np.random.default_rng(100 + seed)
+        prior = []
+        while len(prior) < 100:
+            cup = float(rng.uniform(2.0, 3.7))
+            r = toy.simulate(toy.initial_parameters(rng), toy.cup_position(cup))
+            # other cups only, and no throw that happens to land at the new cup: the model has to generalise
+            if abs(cup - target) > 0.1 and abs(r.d2 - target) > 0.15:
+                prior.append(r)
+        warm = osp_rollouts_to_success(toy, seed, target, prior)
+        cold = osp_rollouts_to_success(toy, seed, target)
+        assert warm is not None and warm <= 5, (seed, warm, cold)
+        assert cold is None or warm < cold, (seed, warm, cold)
+
+
+def test_osp_plans_for_the_new_cup_right_after_a_move(toy):
+    seed = 1
+    learner = OneStepPilco()
+    learner.setup(P, toy.parameter_bounds(), toy.initial_parameters(np.random.default_rng(seed)), seed)
+    scenario = ShiftingScenario(cup=2.8, cup_range=toy.cup_range, every=10, seed=seed)
+    seen = {}
+
+    def on_rollout(k, r):  # called before the learner is told, so last_plan_ is the plan of rollout k
+        plan = learner.last_plan_
+        seen[k] = (scenario.cup_distance(k), r, None if plan is None else (plan.value, plan.mu, plan.var))
+
+    result = run_learning(toy, learner, scenario, n_rollouts=50, on_rollout=on_rollout)
+    assert len(result.rollouts) == 50 and result.n_updates == 50 and not result.interrupted
+    for k in (10, 20, 30, 40):
+        old, new = scenario.cup_distance(k - 1), seen[k][0]
+        assert abs(new - old) > 0.1, (k, old, new)  # (the cup did move, for this seed)
+        cup_y, r, (value, mu, var) = seen[k]
+        assert r.cup_position[1] == new
+        # the plan's objective value is J at the new target, not at the old one
+        j_new = float(objective_mu_var_and_grad(mu, var, new, learner.b, learner.kappa)[0])
+        j_old = float(objective_mu_var_and_grad(mu, var, old, learner.b, learner.kappa)[0])
+        assert value == pytest.approx(j_new, rel=1e-9, abs=1e-300)
+        assert value != pytest.approx(j_old, rel=1e-3)
+        # it heads for the new cup: the first throw after the move lands closer to it than the last one before
+        before = seen[k - 1][1]
+        assert abs(r.d2 - new) < abs(before.d2 - new), (k, old, new, before.d2, r.d2)
+    # with 40 rollouts of data the model is good: the first throw after the last move lands at the new cup
+    new, r = seen[40][0], seen[40][1]
+    assert abs(r.d2 - new) < 0.05, (new, r.d2)
+    assert abs(r.d2 - new) < 0.2 * abs(new - scenario.cup_distance(39))
+    assert sum(r.success for r in result.rollouts[40:]) >= 1
+
+
+def test_osp_under_a_static_scenario_through_run_learning(toy):
+    learner = OneStepPilco()
+    learner.setup(P, toy.parameter_bounds(), toy.initial_parameters(np.random.default_rng(3)), 3)
+    result = run_learning(toy, learner, StaticScenario(cup=2.4), n_rollouts=12)
+    assert result.first_success is not None and result.first_success <= 12
+    assert len(learner.y_) == 12  # every told rollout is a model data point (no discarded plans here)
+    np.testing.assert_array_equal(learner.y_, [model_target(r) for r in result.rollouts])

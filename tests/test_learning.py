@@ -1,0 +1,436 @@
+"""Tests of ``bp learn`` end to end: the real Drake simulator, real HDF5 stores, the real CLI.
+
+* a short PoWER run writes a store whose metadata and rollouts read back, and
+  every stored rollout replays bit-identically in a fresh simulator;
+* a second run to the same file is appended (run-0001), the first kept;
+* a run killed with SIGKILL leaves every rollout it had written readable; a
+  run stopped with Ctrl-C (SIGINT) exits 130 with its run closed;
+* user mistakes (``--set``, ``--scenario``, ``--plugin``, ``--rollouts`` with
+  ``--updates``, bad warm-start files) exit 2 with a message, no traceback;
+* ``--workers 2`` gives the same rollouts, in the same order, as a serial run;
+* warm-start data of another simulator configuration is refused unless
+  ``--allow-mixed-sim``.
+
+Runs are kept short (12-25 rollouts, ~60 ms each).  The CLI runs in-process
+through click's ``CliRunner`` except where a signal has to reach it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import weakref
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from beerpong_core.cli import cli
+from beerpong_core.rollout import STATUSES, Bounce, Rollout
+from beerpong_core.store import RolloutStore, config_hash, open_store
+
+pytestmark = pytest.mark.drake
+pytest.importorskip("pydrake")
+pytest.importorskip("beerpong_sim_drake")
+pytest.importorskip("beerpong_learners")
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Every test runs in its own directory, so a default ``bp-runs/`` never lands in the repository."""
+    monkeypatch.chdir(tmp_path)
+
+
+def bp(*args: str):
+    """``bp ARGS`` in this process; returns click's Result (``output`` holds stdout and stderr)."""
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
+
+
+def assert_user_error(result, *fragments: str) -> str:
+    """Exit 2, click's "Error:" line, every fragment in it, no traceback, no stray exception."""
+    out = result.output
+    assert result.exit_code == 2, (result.exit_code, out, result.exception)
+    assert isinstance(result.exception, SystemExit), repr(result.exception)
+    assert "Error:" in out, out
+    assert "Traceback" not in out, out
+    for f in fragments:
+        assert f in out, (f, out)
+    return out
+
+
+def summary_of(result) -> dict:
+    assert result.exit_code == 0, (result.output, result.exception)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+# ----------------------------------------------------------------- a real run
+@pytest.fixture(scope="module")
+def power_run(tmp_path_factory):
+    """``bp learn --plugin power --cup 2.8 --rollouts 12`` into a fresh store: (path, summary)."""
+    out = tmp_path_factory.mktemp("power") / "power.h5"
+    result = bp("learn", "--plugin", "power", "--cup", "2.8", "--rollouts", "12", "--out", out, "--quiet", "--json")
+    return out, summary_of(result)
+
+
+def test_power_run_writes_a_store_with_its_metadata(power_run):
+    from beerpong_learners.power import PowerLearner
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    path, summary = power_run
+    assert summary["learner"] == "power" and summary["scenario"] == "static" and summary["cup"] == 2.8
+    assert summary["rollouts"] == 12 and summary["run"] == "run-0000" and summary["out"] == str(path)
+    assert summary["updates"] == 1  # batches of 10: one told, the cut second batch is not
+    assert summary["interrupted"] is False and summary["seed"] == 0
+    with open_store(path) as store:
+        (run,) = store.runs()
+        assert run.run_id == "run-0000" and run.n_rollouts == 12 and run.closed
+        m = run.metadata
+        sim = DrakeWamSimulator()
+        assert m["learner"] == "power" and m["simulator"] == "drake" and m["scenario"] == "static"
+        assert m["simulator_config"] == json.loads(json.dumps(dict(sim.config())))
+        assert m["simulator_config_hash"] == config_hash(sim.config())
+        assert m["seed"] == 0 and m["n_params"] == 15
+        assert m["scenario_config"] == {"cup": 2.8}
+        assert m["learner_params"] == PowerLearner().get_params()
+        assert m["extra"]["workers"] == 1 and m["extra"]["warm_start"] == []
+        rollouts = store.rollouts()
+        cols = store.arrays()
+    assert len(rollouts) == 12
+    np.testing.assert_array_equal(cols["iteration"], [0] * 10 + [1] * 2)
+    np.testing.assert_array_equal(cols["sample"], list(range(10)) + [0, 1])
+    assert all(r.cup_position[1] == 2.8 for r in rollouts)
+    assert all(r.status in STATUSES and 0.0 <= r.reward <= 1.0 and r.parameters.shape == (15,) for r in rollouts)
+    assert summary["best_reward"] == pytest.approx(max(r.reward for r in rollouts))
+    assert summary["successes"] == sum(r.success for r in rollouts)
+    # the first batch explores around the paper's initialisation with seed 0
+    theta0 = sim.initial_parameters(np.random.default_rng(0))
+    spread = np.array([r.parameters for r in rollouts[:10]]) - theta0
+    assert 0.0 < np.abs(spread).max() < 0.2
+
+
+def test_every_stored_rollout_replays_identically(power_run):
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    path, _ = power_run
+    with open_store(path) as store:
+        stored = store.rollouts()
+    fresh = DrakeWamSimulator()
+    for i, r in enumerate(stored):
+        again = fresh.simulate(r.parameters, r.cup_position, record_trajectory=False)
+        assert again == r, (i, r.summary(), again.summary())
+
+
+def test_a_second_run_to_the_same_file_is_appended(power_run, tmp_path):
+    path = tmp_path / "two-runs.h5"
+    shutil.copyfile(power_run[0], path)
+    with open_store(path) as store:
+        before = store.rollouts()
+    summary = summary_of(bp("learn", "--plugin", "fd", "--cup", "3.1", "--rollouts", "3", "--seed", "5",
+                            "--out", path, "--quiet", "--json"))
+    assert summary["run"] == "run-0001" and summary["rollouts"] == 3
+    with open_store(path) as store:
+        runs = store.runs()
+        assert [r.run_id for r in runs] == ["run-0000", "run-0001"]
+        assert [r.n_rollouts for r in runs] == [12, 3] and all(r.closed for r in runs)
+        assert runs[0].metadata["learner"] == "power" and runs[1].metadata["learner"] == "fd"
+        assert runs[1].metadata["seed"] == 5
+        assert store.rollouts(run="run-0000") == before  # untouched
+        assert all(r.cup_position[1] == 3.1 for r in store.rollouts(run=1))
+
+
+# ---------------------------------------------------------------- kill, Ctrl-C
+def _start_learning(out: Path, env: dict, *extra: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "1000",
+           "--out", str(out), "--quiet", *extra]
+    # SIGINT back to the default, whatever the shell running pytest did to it (so Python installs its handler)
+    return subprocess.Popen(cmd, cwd=out.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def _wait_for_rollouts(proc: subprocess.Popen, out: Path, at_least: int, timeout: float = 90.0) -> int:
+    """Poll the store with the reader until it holds ``at_least`` rollouts; returns the count seen last."""
+    deadline = time.monotonic() + timeout
+    seen = 0
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"bp learn ended early ({proc.returncode}): {proc.stderr.read().decode()}")
+        if out.exists():
+            try:
+                with open_store(out, wait=1.0) as store:
+                    runs = store.runs()
+                    seen = runs[0].n_rollouts if runs else 0
+            except Exception as exc:  # the reader must never fail on a live writer's file
+                proc.kill()
+                raise AssertionError(f"reading the live store failed: {exc!r}") from exc
+            if seen >= at_least:
+                return seen
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail(f"only {seen} rollouts after {timeout} s")
+
+
+def _check_sane(rollouts: list[Rollout], cup: float = 2.8) -> None:
+    for r in rollouts:
+        assert r.parameters.shape == (15,) and np.all(np.isfinite(r.parameters))
+        assert r.status in STATUSES
+        assert r.cup_position[1] == cup
+        assert 0.0 <= r.reward <= 1.0
+        assert r.n_bounces >= 2 or r.reward == 0.0
+
+
+def test_sigkill_leaves_every_written_rollout_readable(tmp_path, subprocess_env):
+    out = tmp_path / "killed.h5"
+    proc = _start_learning(out, subprocess_env)
+    try:
+        seen = _wait_for_rollouts(proc, out, 25)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    with open_store(out) as store:
+        (run,) = store.runs()
+        assert not run.closed  # killed: never marked closed
+        assert run.n_rollouts >= seen >= 25
+        rollouts = store.rollouts()
+        cols = store.arrays()
+    assert len(rollouts) == run.n_rollouts
+    _check_sane(rollouts)
+    n = len(rollouts)
+    np.testing.assert_array_equal(cols["iteration"], np.arange(n) // 20)  # fd: batches of 20
+    np.testing.assert_array_equal(cols["sample"], np.arange(n) % 20)
+    assert len({tuple(r.parameters) for r in rollouts}) == n  # every sample its own draw
+    assert not list(tmp_path.glob(".killed.h5.creating-*"))
+
+
+def test_ctrl_c_exits_130_with_the_run_closed(tmp_path, subprocess_env):
+    out = tmp_path / "interrupted.h5"
+    proc = _start_learning(out, subprocess_env, "--json")
+    presses = 0
+    try:
+        _wait_for_rollouts(proc, out, 5)
+        # Ctrl-C.  About 1 press in 15 is lost (see test_ctrl_c_during_a_weakref_callback_is_not_lost): the
+        # interrupt lands in one of h5py's weakref callbacks, where Python drops it, and the run goes on.  A
+        # user then presses again; so do we, once the first press has clearly been ignored (a run that got
+        # it ends within a second).
+        while presses < 4:
+            proc.send_signal(signal.SIGINT)
+            presses += 1
+            try:
+                stdout, stderr = proc.communicate(timeout=8)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        else:
+            pytest.fail("bp learn ignored 4 SIGINTs")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr.decode()
+    text = stderr.decode()
+    assert "Traceback" not in text or ("Exception ignored" in text and presses > 1), text
+    summary = json.loads(stdout.decode().strip().splitlines()[-1])
+    assert summary["interrupted"] is True
+    with open_store(out) as store:
+        (run,) = store.runs()
+        assert run.closed
+        rollouts = store.rollouts()
+    # the summary counts the rollouts the loop saw; an interrupt landing inside the store's append, after
+    # the row was committed, can leave one more stored than reported (never fewer)
+    assert summary["rollouts"] <= len(rollouts) <= summary["rollouts"] + 1
+    assert 5 <= len(rollouts) < 1000
+    _check_sane(rollouts)
+    # a closed run of a cleanly stopped writer opens with plain h5py too (no repair needed)
+    with h5py.File(out, "r") as f:
+        assert int(f["runs/run-0000/n_complete"][0]) == len(rollouts)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_ctrl_c_during_a_weakref_callback_is_not_lost(monkeypatch):
+    """A SIGINT delivered while a weakref callback runs (deterministically, here) must still stop the run."""
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        pytest.skip("SIGINT is not handled by Python's default handler in this process")
+    original = DrakeWamSimulator.simulate
+    calls = []
+
+    def simulate(self, params, cup_position, **kwargs):
+        rollout = original(self, params, cup_position, **kwargs)
+        calls.append(1)
+        if len(calls) == 3:  # the user presses Ctrl-C while some object is being freed through a weakref
+            class Token:
+                pass
+
+            token = Token()
+            ref = weakref.ref(token, lambda _: signal.raise_signal(signal.SIGINT))  # noqa: F841 - must stay alive
+            del token
+        return rollout
+
+    monkeypatch.setattr(DrakeWamSimulator, "simulate", simulate)
+    result = bp("learn", "--plugin", "fd", "--rollouts", "20", "--out", "x.h5", "--quiet", "--json")
+    assert result.exit_code == 130, (result.exit_code, result.output)
+    assert len(calls) <= 4
+
+
+# ------------------------------------------------------------------ bad input
+def test_unknown_hyperparameter_lists_the_known_ones():
+    out = assert_user_error(bp("learn", "--plugin", "fd", "--set", "nope=1", "--out", "x.h5"),
+                            "has no hyperparameter 'nope'")
+    for name in ("n_samples", "sigma0", "step_size"):
+        assert name in out
+    out = assert_user_error(bp("learn", "--plugin", "osp", "--set", "kapa=2", "--out", "x.h5"), "'kapa'")
+    for name in ("kappa", "trust_region", "noise_ramp", "log_scale"):
+        assert name in out
+    assert not Path("x.h5").exists()
+
+
+@pytest.mark.parametrize("setting, fragment", [
+    ("n_samples=abc", "expected a value of type int"),
+    ("n_samples=2.5", "expected a value of type int"),
+    ("sigma0=fast", "expected a value of type float"),
+    ("sigma0=nan", "expected a value of type float"),
+    ("n_samples", "not of the form key=value"),
+    ("=3", "not of the form key=value"),
+    ("n_samples=0", "must be a positive number"),
+    ("step_size=-1", "must be a positive number"),
+])
+def test_bad_hyperparameter_values(setting, fragment):
+    assert_user_error(bp("learn", "--plugin", "fd", "--set", setting, "--out", "x.h5"), fragment)
+    assert not Path("x.h5").exists()
+
+
+def test_bool_hyperparameter_of_osp_is_parsed():
+    assert_user_error(bp("learn", "--plugin", "osp", "--set", "log_scale=maybe", "--out", "x.h5"),
+                      "expected a value of type bool")
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--plugin", "fd", "--scenario", "nope"], ["no scenario named 'nope'", "shifting", "static"]),
+    (["--plugin", "nope"], ["no learner named 'nope'", "fd", "osp", "power"]),
+    (["--plugin", "fd", "--sim", "nope"], ["no simulator named 'nope'", "drake"]),
+    (["--plugin", "fd", "--rollouts", "5", "--updates", "1"], ["--rollouts and --updates both given"]),
+    (["--plugin", "fd", "--cup", "9"], ["outside the scene's range"]),
+    (["--plugin", "fd", "--workers", "0"], ["--workers must be >= 1"]),
+    (["--plugin", "fd", "--scenario", "shifting", "--every", "0"], ["every >= 1"]),
+    (["--plugin", "fd", "--gp", "model.h5"], ["--gp is for learners with a GP model"]),
+])
+def test_bad_options_exit_2_with_a_clear_message(args, fragments):
+    assert_user_error(bp("learn", *args, "--out", "x.h5", "--quiet"), *fragments)
+    assert not Path("x.h5").exists()
+
+
+def test_out_that_is_not_a_store_is_refused_and_left_alone(tmp_path):
+    notes = tmp_path / "notes.h5"
+    notes.write_text("my notes\n")
+    assert_user_error(bp("learn", "--plugin", "fd", "--rollouts", "1", "--out", notes, "--quiet"),
+                      "not an HDF5 file")
+    assert notes.read_text() == "my notes\n"
+
+
+def test_negative_seed_is_a_user_error():
+    assert_user_error(bp("learn", "--plugin", "fd", "--rollouts", "1", "--seed", "-1", "--out", "x.h5", "--quiet"))
+
+
+@pytest.mark.parametrize("length", [["--rollouts", "0"], ["--updates", "0"], ["--rollouts", "-3"]])
+def test_zero_run_length_is_refused_before_anything_is_written(length):
+    assert_user_error(bp("learn", "--plugin", "fd", *length, "--out", "x.h5", "--quiet"), "at least 1")
+    assert not Path("x.h5").exists()
+
+
+# -------------------------------------------------------------------- workers
+def test_two_workers_give_the_serial_rollouts_in_order(tmp_path):
+    serial, parallel = tmp_path / "serial.h5", tmp_path / "parallel.h5"
+    common = ["learn", "--plugin", "fd", "--updates", "1", "--seed", "7", "--cup", "3.0", "--quiet", "--json"]
+    s1 = summary_of(bp(*common, "--out", serial))
+    s2 = summary_of(bp(*common, "--out", parallel, "--workers", "2"))
+    assert s1["rollouts"] == s2["rollouts"] == 20 and s1["updates"] == s2["updates"] == 1
+    with open_store(serial) as a, open_store(parallel) as b:
+        ra, rb = a.rollouts(), b.rollouts()
+        ca, cb = a.arrays(), b.arrays()
+        assert b.runs()[0].metadata["extra"]["workers"] == 2
+    assert len(ra) == len(rb) == 20
+    for i, (x, y) in enumerate(zip(ra, rb)):
+        assert x == y, i
+    for k in ("iteration", "sample"):
+        np.testing.assert_array_equal(ca[k], cb[k])
+    for k in ("best_reward", "successes", "first_success", "final_mean_reward"):
+        assert s1[k] == s2[k]
+
+
+# ----------------------------------------------------------------- warm start
+def _mixed_store(path: Path) -> None:
+    """A store recorded with another simulator configuration, holding two rollouts."""
+    with RolloutStore.create_run(path, learner="power", learner_params={}, scenario="static",
+                                 scenario_config={"cup": 2.5}, simulator="drake", simulator_config={"other": 1},
+                                 seed=0) as run:
+        for j in range(2):
+            theta = np.r_[1.25, 1.2, 0.0, np.zeros(12)] + 0.05 * j
+            r = Rollout(parameters=theta, cup_position=[0.0, 2.5, 0.8], reward=0.3, release_time=0.1,
+                        bounces=(Bounce(0.4, [0, 1.3, 0.82], "table"), Bounce(0.7, [0, 2.4 + 0.1 * j, 0.82], "table")),
+                        final_position=[0.0, 2.6, 0.82], end_time=1.0)
+            run.append(r, iteration=0, sample=j)
+
+
+def test_bad_warm_start_files(tmp_path):
+    text = tmp_path / "notes.txt"
+    text.write_text("not a store\n")
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["data"] = np.arange(5)
+    cases = [
+        (text, ["notes.txt", "not an HDF5 file"]),
+        (foreign, ["foreign.h5", "not a beerpong rollout store"]),
+        (tmp_path / "missing.h5", ["missing.h5", "does not exist"]),
+        (tmp_path, ["is a directory"]),  # click.Path(dir_okay=False)
+    ]
+    for path, fragments in cases:
+        out = tmp_path / f"out-{path.name}.h5"
+        assert_user_error(bp("learn", "--plugin", "osp", "--rollouts", "1", "--warm-start", path, "--out", out,
+                             "--quiet"), *fragments)
+        assert not out.exists()
+    assert text.read_text() == "not a store\n"
+
+
+def test_warm_start_from_another_simulator_configuration_needs_allow_mixed_sim(tmp_path):
+    mixed = tmp_path / "mixed.h5"
+    _mixed_store(mixed)
+    out = tmp_path / "out.h5"
+    args = ["learn", "--plugin", "osp", "--rollouts", "1", "--warm-start", mixed, "--out", out]
+    text = assert_user_error(bp(*args, "--quiet"), "different simulator configuration", "--allow-mixed-sim")
+    assert config_hash({"other": 1}) in text
+    assert not out.exists()
+    result = bp(*args, "--allow-mixed-sim", "--json")
+    assert result.exit_code == 0, (result.output, result.exception)
+    assert "warm start: 2 rollouts from 1 file(s)" in result.stderr
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["rollouts"] == 1
+    with open_store(out) as store:
+        (run,) = store.runs()
+        assert run.metadata["extra"]["warm_start"] == [str(mixed)]
+        assert run.n_rollouts == 1
+
+
+def test_warm_start_from_a_store_of_this_simulator_is_accepted(power_run, tmp_path):
+    out = tmp_path / "osp.h5"
+    result = bp("learn", "--plugin", "osp", "--cup", "3.0", "--rollouts", "2", "--warm-start", power_run[0],
+                "--out", out, "--json")
+    summary = summary_of(result)
+    assert "warm start: 12 rollouts from 1 file(s)" in result.stderr
+    assert summary["rollouts"] == 2 and summary["updates"] == 2
+    with open_store(out) as store:
+        rollouts = store.rollouts()
+    _check_sane(rollouts, cup=3.0)
+    with open_store(power_run[0]) as store:
+        prior = store.rollouts()
+    # OSP plans from the prior: its first throw is not one of the stored parameter vectors
+    assert all(not np.array_equal(rollouts[0].parameters, r.parameters) for r in prior)
