@@ -23,9 +23,9 @@ shifting scenario the new target is used from the first rollout after the move.
 * first contact with the floor (the ball flew past the table): where it came
   down, which continues the d2 of long throws;
 * released, one table bounce, and the episode ended before the second (a
-  high lob): where that flight comes down to the table, computed exactly
-  from the first bounce and the ball's last position (a projectile in
-  between), which continues the d2 of the other throws;
+  high lob): ``d2 = 0``, a failure.  (Where that flight would come down is
+  known exactly, but learning from it steers OSP to lobs whose second bounce
+  falls after the paper's 2 s: measured, it did);
 * ``target="rim"``: instead of the second bounce, the y where the flight
   after the first bounce comes down through the cup's rim plane (exact, from
   the same projectile flight).  The cup itself makes d2 jump (a throw a bit
@@ -139,13 +139,10 @@ def model_target(r: Rollout, target: str = "d2", rim_height: float = 0.12) -> fl
         return 0.0  # straight into (or onto) the cup: against the game's rule, steer away like a failure
     if first == "floor":
         return float(r.bounces[0].position[1])  # flew past the table: where it came down
-    if target == "rim":
-        y = rim_crossing(r, rim_height)
-    elif r.n_bounces >= 2:
-        y = float(r.d2)
-    else:  # a lob whose second bounce comes after the episode: where the flight would come down
-        y = descent_crossing(r, float(r.bounces[0].position[2]))
-    return y if math.isfinite(y) else 0.0
+    if r.n_bounces < 2:
+        return 0.0  # no second bounce within the episode (a lob too high, or the ball left the scene)
+    y = rim_crossing(r, rim_height) if target == "rim" else float(r.d2)
+    return y if math.isfinite(y) else float(r.d2)
 
 
 def first_contact(r: Rollout) -> float:

@@ -1,0 +1,79 @@
+"""The paper's shifting cup (its figure 6): OSP with the cup moved every 10 rollouts.
+
+Usage::
+
+    python benchmarks/bench_shifting.py --seeds 5 --rollouts 100 --every 10 \\
+        --out benchmarks/results/shifting.json
+
+Reports, over seeds, the reward and success of the first throw after each
+move, separately for the first and the second half of the run (the paper:
+in the first half the reward dips for two or three rollouts after a move,
+in the second half the first throw already succeeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--rollouts", type=int, default=100)
+    ap.add_argument("--every", type=int, default=10)
+    ap.add_argument("--warm-start", default=None, help="optional store to warm-start from")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    from beerpong_core.learning import run_learning
+    from beerpong_core.scenarios import ShiftingScenario
+    from beerpong_learners.osp import OneStepPilco
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    prior = []
+    if args.warm_start:
+        from beerpong_core.store import open_store
+
+        with open_store(args.warm_start) as store:
+            prior = store.rollouts()
+    sim = DrakeWamSimulator()
+    runs = []
+    for seed in range(args.seeds):
+        lr = OneStepPilco()
+        lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
+        if prior:
+            lr.warm_start(prior)
+        scenario = ShiftingScenario(cup_range=sim.cup_range, every=args.every, seed=seed)
+        res = run_learning(sim, lr, scenario, n_rollouts=args.rollouts)
+        rewards = [r.reward for r in res.rollouts]
+        success = [bool(r.success) for r in res.rollouts]
+        runs.append({"seed": seed, "reward": rewards, "success": success,
+                     "cups": [scenario.cup_distance(k) for k in range(args.rollouts)]})
+        print(json.dumps({"seed": seed, "successes": int(sum(success))}), flush=True)
+    n_blocks = args.rollouts // args.every
+    half = n_blocks // 2
+    summary = {}
+    for name, blocks in (("first_half", range(1, half)), ("second_half", range(half, n_blocks))):
+        firsts = [(run["success"][b * args.every], run["reward"][b * args.every]) for run in runs for b in blocks]
+        within3 = [any(run["success"][b * args.every: b * args.every + 3]) for run in runs for b in blocks]
+        summary[name] = {"moves": len(firsts), "first_throw_success_rate": float(np.mean([s for s, _ in firsts])),
+                         "first_throw_mean_reward": float(np.mean([r for _, r in firsts])),
+                         "success_within_3_throws": float(np.mean(within3)),
+                         "success_rate_all_throws": float(np.mean([s for run in runs for b in blocks
+                                                                   for s in run["success"][b * args.every:(b + 1) * args.every]]))}
+    print(json.dumps(summary, indent=1))
+    if args.out:
+        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump({"machine": {"platform": platform.platform(), "cpus": os.cpu_count()}, "args": vars(args),
+                       "summary": summary, "runs": runs}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""Warm start: rollouts to the first success at cups the warm-start data never saw, warm vs cold.
+
+Usage::
+
+    python benchmarks/bench_warm_start.py --data datasets/run42.h5 --cups 2.15 2.5 2.9 3.25 3.55 \\
+        --seeds 2 --budget 40 --out benchmarks/results/warm_start.json
+
+For each (cup, seed): OSP warm-started with every rollout of ``--data`` and
+OSP cold, both from the paper's initialisation with that seed, stopped at
+the first success or after ``--budget`` rollouts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+
+def run(cup: float, seed: int, budget: int, prior) -> dict:
+    from beerpong_core.learning import run_learning
+    from beerpong_core.scenarios import StaticScenario
+    from beerpong_learners.osp import OneStepPilco
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    sim = DrakeWamSimulator()
+    lr = OneStepPilco()
+    lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
+    if prior:
+        lr.warm_start(prior)
+    t0 = time.perf_counter()
+    first = None
+    done = 0
+    scenario = StaticScenario(cup)
+    while done < budget and first is None:
+        res = run_learning(sim, lr, scenario, n_updates=1)
+        done += len(res.rollouts)
+        if res.rollouts[-1].success:
+            first = done
+    return {"cup": cup, "seed": seed, "warm": bool(prior), "first_success": first, "rollouts": done,
+            "seconds": round(time.perf_counter() - t0, 2)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="datasets/run42.h5")
+    ap.add_argument("--cups", type=float, nargs="+", default=[2.15, 2.5, 2.9, 3.25, 3.55])
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--budget", type=int, default=40)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    from beerpong_core.store import open_store
+
+    with open_store(args.data) as store:
+        prior = store.rollouts()
+    rows = []
+    for cup in args.cups:
+        for seed in range(args.seeds):
+            for p in (prior, None):
+                row = run(cup, seed, args.budget, p)
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    summary = {}
+    for warm in (True, False):
+        mine = [r for r in rows if r["warm"] == warm]
+        ok = [r["first_success"] for r in mine if r["first_success"] is not None]
+        summary["warm" if warm else "cold"] = {"runs": len(mine), "succeeded": len(ok),
+                                               "median": float(np.median(ok)) if ok else None,
+                                               "distribution": sorted(ok)}
+    print(json.dumps(summary, indent=1))
+    if args.out:
+        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump({"machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+                       "args": vars(args), "n_prior": len(prior), "summary": summary, "runs": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""The README's two quickstart commands and .ci/run stay in step."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def readme_commands() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    return re.findall(r"```bash\n(.+?)\n```", text, flags=re.S)[:2]
+
+
+def test_readme_starts_with_an_install_and_run_command_and_a_test_command():
+    main, tests = readme_commands()
+    assert "pip install" in main and "bp learn --plugin osp" in main
+    assert "pip install" in tests and "pytest" in tests
+    for cmd in (main, tests):
+        for dist in (".", "plugins/sim_drake", "plugins/learners"):
+            assert re.search(rf"-e '?{re.escape(dist)}(\[test\])?'?(\s|$)", cmd), (dist, cmd)
+
+
+def test_ci_installs_and_tests_as_the_readme_says():
+    _, tests = readme_commands()
+    ci = (ROOT / ".ci" / "run").read_text()
+    install = re.search(r"pip install (.+?) &&", tests).group(1)
+    assert f"pip install --quiet {install}" in ci.replace("python -m ", ""), (install, ci)
+    pytest_args = tests.split("pytest", 1)[1].strip()
+    assert f"pytest {pytest_args}" in ci
+
+
+def test_every_hook_is_documented():
+    from beerpong_core import hookspecs
+
+    doc = (ROOT / "docs" / "plugins.md").read_text()
+    for name in dir(hookspecs):
+        if name.startswith("bp_"):
+            assert len(getattr(hookspecs, name).__doc__ or "") > 200, name
+            assert f"`{name}(" in doc, f"{name} is not described in docs/plugins.md"
