@@ -19,7 +19,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol
 
 import numpy as np
 

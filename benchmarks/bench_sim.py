@@ -83,8 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     t_import = time.perf_counter() - t0
     t0 = time.perf_counter()
     sim = DrakeWamSimulator()
-    sim.arm  # build both diagrams now, not in the first rollout
-    sim.ball
+    sim.build()  # build both diagrams now, not in the first rollout
     t_build = time.perf_counter() - t0
     cup_distance = sim.default_cup if args.cup is None else args.cup
     cup = sim.cup_position(cup_distance)

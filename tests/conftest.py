@@ -27,8 +27,7 @@ def drake_sim():
 
     sim = DrakeWamSimulator()
     # build both phases now, so the first test that uses them is not charged for it
-    sim.arm
-    sim.ball
+    sim.build()
     return sim
 
 

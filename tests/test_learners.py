@@ -290,7 +290,7 @@ def test_power_does_not_reuse_a_rollout_below_the_current_reward():
     np.testing.assert_allclose(power.theta_, theta1 + (0.9 * (t1 - theta1) + 0.7 * (t2 - theta1)) / 1.6,
                                rtol=0, atol=1e-14)
     assert power.current_reward_ == pytest.approx(0.8)
-    third = told(power, in_turn(0.1, 0.1))  # R = 0.8: of the past (0.4, 0.4, 0.9, 0.7) only 0.9 is reused
+    told(power, in_turn(0.1, 0.1))  # R = 0.8: of the past (0.4, 0.4, 0.9, 0.7) only 0.9 is reused
     assert power.reused_ == [second[0]]
     assert first[0] not in power.reused_ and first[1] not in power.reused_
 
@@ -335,9 +335,9 @@ def test_model_target_cases():
     # ... wherever the second one was
     on_rim = full.replace(bounces=(b1, Bounce(b2.time, b2.position, "cup_rim")))
     assert model_target(on_rim) == on_rim.d2
-    # released, one table bounce, the episode over before the second (a lob): where that flight comes down
+    # released, one table bounce, the episode over before the second (a lob): a failure, d2 = 0
     lob = full.replace(bounces=(b1,), reward=0.0, end_time=0.6, final_position=_flight(b1.position, (3.0, 2.0), 0.2))
-    assert model_target(lob) == pytest.approx(1.4 + 3.0 * t_down, abs=1e-9)
+    assert model_target(lob) == 0.0
     # first contact with the cup: against the rule, 0 like a failure; with the floor: where it came down
     assert model_target(full.replace(bounces=(Bounce(0.5, [0, 2.8, 0.82], "cup_bottom"), b2))) == 0.0
     assert model_target(full.replace(bounces=(Bounce(0.5, [0, 4.1, 0.02], "floor"),))) == 4.1
@@ -353,7 +353,7 @@ def test_model_target_cases():
     rim_z = cup[2] + 0.12
     t_rim = max(np.roots([-0.5 * G, 2.0, 0.82 - rim_z]).real)  # the later root: on the way down
     assert model_target(full, target="rim", rim_height=0.12) == pytest.approx(1.4 + 3.0 * t_rim, abs=1e-9)
-    assert model_target(full, target="rim", rim_height=5.0) == 0.0  # never that high
+    assert model_target(full, target="rim", rim_height=5.0) == full.d2  # never that high: d2 itself
 
 
 def osp_rollouts_to_success(sim, seed: int, target: float, prior=(), limit: int = 25) -> int | None:

@@ -18,8 +18,6 @@ through click's ``CliRunner`` except where a signal has to reach it.
 from __future__ import annotations
 
 import json
-import math
-import os
 import shutil
 import signal
 import subprocess

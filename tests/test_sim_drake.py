@@ -11,7 +11,6 @@ import math
 import os
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
@@ -428,8 +427,4 @@ def test_known_good_throw_succeeds(drake_sim, throw):
     r = sim.simulate(params, sim.cup_position(throw["cup_distance"]))
     assert r.status in ("ok", "joint_limit")
     assert r.success, f"known-good throw at {throw['cup_distance']} m missed: {r.summary()}"
-    if r.reward <= 0.9:
-        # a throw into the cup whose second bounce is on the rim or wall scores below 0.9 (the reward's
-        # discontinuity, paper section 1.1): success is what makes it known-good
-        warnings.warn(f"known-good throw at {throw['cup_distance']} m succeeds with reward {r.reward:.4f} <= 0.9 "
-                      f"(stored {throw.get('reward')}, bounces: {[b.body for b in r.bounces]})")
+    assert r.reward > 0.9, f"known-good throw at {throw['cup_distance']} m: reward {r.reward:.4f}"

@@ -30,7 +30,8 @@ shifting scenario the new target is used from the first rollout after the move.
   after the first bounce comes down through the cup's rim plane (exact, from
   the same projectile flight).  The cup itself makes d2 jump (a throw a bit
   short hits the front wall, one a bit long clears it), the rim crossing does
-  not, and a ball crossing the rim plane at the cup's centre is in the cup;
+  not, and a ball crossing the rim plane at the cup's centre is in the cup.
+  A flight that never rises to the rim plane keeps its d2;
 * no bounce at all, never released, invalid parameters, solver failure, or a planned solution
   discarded as unsafe: ``d2 = 0`` (the paper's choice for discarded
   solutions), the robot's own position, far from every cup (>= 2 m), so the

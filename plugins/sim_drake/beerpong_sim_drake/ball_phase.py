@@ -235,7 +235,6 @@ class BallPhase:
 
     def run(self, t0: float, position: np.ndarray, velocity: np.ndarray, angular_velocity: np.ndarray,
             cup_position: np.ndarray, t_end: float) -> BallResult:
-        cfg = self.config
         self.cup_joint.set_translation(self.plant_context, float(cup_position[1]))
         self.cup_joint.set_translation_rate(self.plant_context, 0.0)
         t, p, v, w = float(t0), np.array(position, float), np.array(velocity, float), np.array(angular_velocity, float)

@@ -105,6 +105,11 @@ class DrakeWamSimulator:
         return lo, hi
 
     # ------------------------------------------------------------ phases
+    def build(self) -> "DrakeWamSimulator":
+        """Build both Drake diagrams now (they are otherwise built on first use); returns self."""
+        _ = self.arm, self.ball
+        return self
+
     @property
     def arm(self) -> ArmPhase:
         if self._arm is None:
