@@ -49,6 +49,9 @@ multiplied by the probability that the first contact lands at least
 ``first_bounce_margin`` (0.3 m) in front of the cup,
 ``Phi((t - margin - mu1) / sd1)``, with its analytic gradient
 (``first_bounce_margin = 0`` turns it off: the paper's OSP).
+**Initial design** (``n_initial`` = 8; 1 is the paper's single start):
+the first ``n_initial`` rollouts of a cold start are the initial guess and
+perturbations of it, ``N(0, initial_std^2 I)``, before planning begins.
 **Hyperparameter refits** (the paper's future work): the signal variance and
 length-scales are re-fitted by maximum marginal likelihood (log-normal prior
 on the length-scales) every ``refit_every`` rollouts, warm-started from the
@@ -160,6 +163,7 @@ class OneStepPilco(BaseLearner):
         "noise_min": float, "noise_max": float, "noise_ramp": int, "refit_every": int, "n_restarts": int,
         "max_replans": int, "log_scale": bool, "length_scale_prior": float, "trust_region": float,
         "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
+        "n_initial": int, "initial_std": float,
     }
 
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
@@ -167,7 +171,7 @@ class OneStepPilco(BaseLearner):
                  noise_ramp: int = 50, refit_every: int = 5, n_restarts: int = 2, max_replans: int = 3,
                  log_scale: bool = True, length_scale_prior: float = 0.5, trust_region: float = 0.25,
                  min_step: float = 0.01, target: str = "d2", rim_height: float = 0.12,
-                 first_bounce_margin: float = 0.3) -> None:
+                 first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3) -> None:
         self.b = b
         self.kappa = kappa
         self.n_starts = n_starts
@@ -185,6 +189,8 @@ class OneStepPilco(BaseLearner):
         self.min_step = min_step
         self.target = target
         self.first_bounce_margin = first_bounce_margin
+        self.n_initial = n_initial
+        self.initial_std = initial_std
         self.rim_height = rim_height
         if target not in ("d2", "rim"):
             from beerpong_core.errors import ConfigError
@@ -311,6 +317,10 @@ class OneStepPilco(BaseLearner):
         target = float(cup_position[1])
         if len(self.y_) == 0:  # nothing known yet: the initial guess
             return self.theta_[None, :]
+        if not self.prior_ and len(self.history_) < self.n_initial:
+            # an initial design around the first guess (no warm start): the model sees more than one family
+            return self.clip(self.history_[0].parameters
+                             + self.initial_std * self.rng_.standard_normal(self.n_params_))[None, :]
         for _ in range(self.max_replans + 1):
             gp = self._fit()
             best = self.best_for(target)
