@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # Regenerates datasets/run42.h5: real rollouts of this project's Drake simulator and OSP learner at
 # six cup positions spread over the scene's range, for warm-starting OSP at a cup it has not seen
-# (bp learn --plugin osp --warm-start datasets/run42.h5 --cup 3.1).  One run per cup, 60 rollouts
-# each, seeds 42..47.  Deterministic: the same command gives the same rollouts (timestamps and host
+# (bp learn --plugin osp --warm-start datasets/run42.h5 --cup 3.1).  One run per cup, 50 rollouts
+# each (the single-start OSP of the paper: n_initial=1), seeds 42..47.  Deterministic: the same command gives the same rollouts (timestamps and host
 # aside).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rm -f datasets/run42.h5
 seed=42
 for cup in 2.0 2.35 2.7 3.05 3.4 3.7; do
-  bp learn --plugin osp --cup "$cup" --rollouts 60 --seed "$seed" --out datasets/run42.h5 --quiet --json
+  bp learn --plugin osp --cup "$cup" --rollouts 50 --seed "$seed" --set n_initial=1 --out datasets/run42.h5 --quiet --json
   seed=$((seed + 1))
 done
 bp store info datasets/run42.h5

@@ -232,7 +232,7 @@ def test_power_update_on_a_worked_example():
 @pytest.mark.parametrize("R, expected", [(0.0, 1 / 40), (-1.0, 1 / 40), (0.6, 0.01), (0.9, 0.0025), (0.95, 0.002), (0.99, 0.002),
                                          (1.0, 0.002), (2.0, 0.002)])
 def test_power_exploration_is_one_minus_reward_over_forty_with_a_floor(R, expected):
-    power = PowerLearner()
+    power = PowerLearner(min_std=0.002)
     power.setup(P, WIDE, np.zeros(P), seed=0)
     power.current_reward_ = R
     assert power.exploration_std() == pytest.approx(expected)
@@ -357,8 +357,10 @@ def test_model_target_cases():
 
 
 def osp_rollouts_to_success(sim, seed: int, target: float, prior=(), limit: int = 25) -> int | None:
-    """1-based index of OSP's first success at ``target`` (None within ``limit``), from the paper's init."""
-    learner = OneStepPilco()
+    """1-based index of OSP's first success at ``target`` (None within ``limit``), from the paper's init.
+
+    ``n_initial=1``: the paper's single start, so these tests measure the model-based search itself."""
+    learner = OneStepPilco(n_initial=1)
     learner.setup(P, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
     if prior:
         learner.warm_start(list(prior))
@@ -430,9 +432,31 @@ def test_osp_plans_for_the_new_cup_right_after_a_move(toy):
 
 
 def test_osp_under_a_static_scenario_through_run_learning(toy):
-    learner = OneStepPilco()
+    learner = OneStepPilco(n_initial=1)
     learner.setup(P, toy.parameter_bounds(), toy.initial_parameters(np.random.default_rng(3)), 3)
     result = run_learning(toy, learner, StaticScenario(cup=2.4), n_rollouts=12)
     assert result.first_success is not None and result.first_success <= 12
     assert len(learner.y_) == 12  # every told rollout is a model data point (no discarded plans here)
     np.testing.assert_array_equal(learner.y_, [model_target(r) for r in result.rollouts])
+
+
+def test_osp_initial_design_comes_before_planning_and_not_after_a_warm_start(toy):
+    cup = toy.cup_position(2.5)
+    learner = OneStepPilco(n_initial=4, initial_std=0.3)
+    learner.setup(P, toy.parameter_bounds(), toy.initial_parameters(np.random.default_rng(0)), 0)
+    first = None
+    for i in range(4):
+        theta = learner.ask(cup)[0]
+        assert learner.last_plan_ is None, f"rollout {i + 1} of the initial design was planned"
+        first = theta if first is None else first
+        if i:
+            assert 0.3 < np.linalg.norm(theta - first) < 0.3 * 4 * np.sqrt(P)
+        learner.tell([toy.simulate(theta, cup)])
+    learner.ask(cup)
+    assert learner.last_plan_ is not None  # the fifth is planned
+
+    warm = OneStepPilco(n_initial=4)
+    warm.setup(P, toy.parameter_bounds(), toy.initial_parameters(np.random.default_rng(0)), 0)
+    warm.warm_start(list(learner.history_))
+    warm.ask(cup)
+    assert warm.last_plan_ is not None  # warm data: plan at once

@@ -2,13 +2,19 @@
 
 Each iteration samples ``n_samples`` (10) parameter vectors
 ``theta + eps_j``, ``eps_j ~ N(0, s^2 I)`` with the paper's exploration
-``s = (1 - R) / 40`` (``R``: the mean reward of the last iteration; a floor
-``min_std`` keeps it from vanishing), and updates
+``s = (1 - R) / 40`` (``R``: the mean reward of the last iteration), with a
+floor ``min_std`` = 0.01 rad, and updates
 
     theta <- theta + sum_j eps_j r_j / sum_j r_j
 
 over this iteration's samples and the reused best rollouts, with ``eps_j`` of
 a reused rollout taken relative to the current ``theta``.
+
+**The exploration floor.**  The paper's reward rates a second bounce on the
+cup's outside wall at ~0.93, a ball in the cup at ~0.95-0.99: once the
+policy hits the wall, ``(1 - R) / 40`` is 0.002 rad and PoWER never leaves.
+Measured (cup 2.8 m, seed 1): with a floor of 0.002 it sat at reward 0.925
+for 380 rollouts; with 0.01 it succeeded at rollout 54.
 
 **The reuse rule.**  The paper reuses the best 5 % of past rollouts and
 reports that rollouts whose second bounce hit the cup's *outside* (high
@@ -53,7 +59,7 @@ class PowerLearner(BaseLearner):
     hyperparameters: ClassVar = {"n_samples": int, "std_scale": float, "min_std": float,
                                  "reuse_fraction": float, "min_reuse": int}
 
-    def __init__(self, n_samples: int = 10, std_scale: float = 1.0 / 40.0, min_std: float = 0.002,
+    def __init__(self, n_samples: int = 10, std_scale: float = 1.0 / 40.0, min_std: float = 0.01,
                  reuse_fraction: float = 0.05, min_reuse: int = 1) -> None:
         self.n_samples = n_samples
         self.std_scale = std_scale

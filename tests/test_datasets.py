@@ -1,0 +1,43 @@
+"""The shipped datasets are real, current and usable as the README says."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pydrake")
+
+from click.testing import CliRunner  # noqa: E402
+
+from beerpong_core.cli import cli  # noqa: E402
+from beerpong_core.store import config_hash, open_store  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / "datasets"
+
+
+def test_run42_was_recorded_by_this_simulator_configuration(drake_sim):
+    with open_store(DATA / "run42.h5") as store:
+        runs = store.runs()
+        rollouts = store.rollouts()
+    assert len(runs) >= 2 and 200 <= len(rollouts) <= 1000
+    assert {r.metadata["simulator_config_hash"] for r in runs} == {config_hash(drake_sim.config())}, \
+        "the simulator's defaults changed: regenerate datasets/run42.h5 with datasets/make_run42.sh"
+    cups = {round(float(r.cup_position[1]), 3) for r in rollouts}
+    assert len(cups) >= 3
+    assert (DATA / "run42.h5").stat().st_size < 5_000_000
+
+
+def test_warm_start_from_run42_works_out_of_the_box(tmp_path):
+    result = CliRunner().invoke(cli, ["learn", "--plugin", "osp", "--warm-start", str(DATA / "run42.h5"),
+                                      "--cup", "3.1", "--rollouts", "2", "--out", str(tmp_path / "w.h5"),
+                                      "--quiet", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output.strip().splitlines()[-1])
+    assert summary["rollouts"] == 2
+
+
+def test_the_regeneration_script_names_the_file_it_writes():
+    script = (DATA / "make_run42.sh").read_text()
+    assert "datasets/run42.h5" in script and "bp learn" in script
