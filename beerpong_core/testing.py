@@ -26,7 +26,7 @@ import numpy as np
 from .protocols import Learner, Scenario, Simulator
 from .rollout import STATUSES, Bounce, Rollout
 
-__all__ = ["check_simulator", "check_learner", "check_scenario", "LineSimulator"]
+__all__ = ["check_simulator", "check_learner", "check_scenario", "LineSimulator", "assert_user_error", "last_json"]
 
 
 def check_simulator(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
@@ -155,3 +155,24 @@ def check_learner(cls: type, *, n_rounds: int = 4, seed: int = 0) -> None:
     bad = [n for n in public if not n.endswith("_")]
     assert not bad, f"learned state must live in attributes ending in '_' (set by setup): {bad}"
     fitted.warm_start([sim.simulate(np.zeros(sim.n_params), sim.cup_position(2.2))])
+
+
+def assert_user_error(result: Any, *fragments: str) -> str:
+    """A ``click.testing`` result of a user mistake: exit 2, ``Error:``, every fragment, no traceback.
+
+    For plugin authors testing their ``bp`` commands as the built-ins do.  Returns the output.
+    """
+    out = result.output
+    assert result.exit_code == 2, (result.exit_code, out, result.exception)
+    assert isinstance(result.exception, SystemExit), repr(result.exception)
+    assert "Error:" in out, out
+    assert "Traceback" not in out, out
+    for f in fragments:
+        assert f in out, (f, out)
+    return out
+
+
+def last_json(result: Any) -> dict:
+    """The JSON object on the last line of a successful command's standard output."""
+    assert result.exit_code == 0, (result.output, result.exception)
+    return json.loads(result.stdout.strip().splitlines()[-1])

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from beerpong_core.testing import assert_user_error, last_json
 from beerpong_core.cli import cli
 from beerpong_core.rollout import Rollout
 from beerpong_core.store import RolloutStore, open_store
@@ -39,19 +40,6 @@ def bp(*args):
     return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
 
 
-def assert_user_error(result, *fragments: str) -> str:
-    out = result.output
-    assert result.exit_code == 2, (result.exit_code, out, result.exception)
-    assert isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Error:" in out and "Traceback" not in out, out
-    for f in fragments:
-        assert f in out, (f, out)
-    return out
-
-
-def last_json(result) -> dict:
-    assert result.exit_code == 0, (result.output, result.exception)
-    return json.loads(result.stdout.strip().splitlines()[-1])
 
 
 @pytest.fixture(autouse=True)

@@ -31,6 +31,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from beerpong_core.testing import assert_user_error, last_json
 from beerpong_core.cli import cli
 from beerpong_core.rollout import STATUSES, Bounce, Rollout
 from beerpong_core.store import RolloutStore, config_hash, open_store
@@ -54,21 +55,6 @@ def bp(*args: str):
     return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
 
 
-def assert_user_error(result, *fragments: str) -> str:
-    """Exit 2, click's "Error:" line, every fragment in it, no traceback, no stray exception."""
-    out = result.output
-    assert result.exit_code == 2, (result.exit_code, out, result.exception)
-    assert isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Error:" in out, out
-    assert "Traceback" not in out, out
-    for f in fragments:
-        assert f in out, (f, out)
-    return out
-
-
-def summary_of(result) -> dict:
-    assert result.exit_code == 0, (result.output, result.exception)
-    return json.loads(result.stdout.strip().splitlines()[-1])
 
 
 # ----------------------------------------------------------------- a real run
@@ -77,7 +63,7 @@ def power_run(tmp_path_factory):
     """``bp learn --plugin power --cup 2.8 --rollouts 12`` into a fresh store: (path, summary)."""
     out = tmp_path_factory.mktemp("power") / "power.h5"
     result = bp("learn", "--plugin", "power", "--cup", "2.8", "--rollouts", "12", "--out", out, "--quiet", "--json")
-    return out, summary_of(result)
+    return out, last_json(result)
 
 
 def test_power_run_writes_a_store_with_its_metadata(power_run):
@@ -133,7 +119,7 @@ def test_a_second_run_to_the_same_file_is_appended(power_run, tmp_path):
     shutil.copyfile(power_run[0], path)
     with open_store(path) as store:
         before = store.rollouts()
-    summary = summary_of(bp("learn", "--plugin", "fd", "--cup", "3.1", "--rollouts", "3", "--seed", "5",
+    summary = last_json(bp("learn", "--plugin", "fd", "--cup", "3.1", "--rollouts", "3", "--seed", "5",
                             "--out", path, "--quiet", "--json"))
     assert summary["run"] == "run-0001" and summary["rollouts"] == 3
     with open_store(path) as store:
@@ -349,8 +335,8 @@ def test_zero_run_length_is_refused_before_anything_is_written(length):
 def test_two_workers_give_the_serial_rollouts_in_order(tmp_path):
     serial, parallel = tmp_path / "serial.h5", tmp_path / "parallel.h5"
     common = ["learn", "--plugin", "fd", "--updates", "1", "--seed", "7", "--cup", "3.0", "--quiet", "--json"]
-    s1 = summary_of(bp(*common, "--out", serial))
-    s2 = summary_of(bp(*common, "--out", parallel, "--workers", "2"))
+    s1 = last_json(bp(*common, "--out", serial))
+    s2 = last_json(bp(*common, "--out", parallel, "--workers", "2"))
     assert s1["rollouts"] == s2["rollouts"] == 20 and s1["updates"] == s2["updates"] == 1
     with open_store(serial) as a, open_store(parallel) as b:
         ra, rb = a.rollouts(), b.rollouts()
@@ -422,7 +408,7 @@ def test_warm_start_from_a_store_of_this_simulator_is_accepted(power_run, tmp_pa
     out = tmp_path / "osp.h5"
     result = bp("learn", "--plugin", "osp", "--cup", "3.0", "--rollouts", "2", "--warm-start", power_run[0],
                 "--out", out, "--json")
-    summary = summary_of(result)
+    summary = last_json(result)
     assert "warm start: 12 rollouts from 1 file(s)" in result.stderr
     assert summary["rollouts"] == 2 and summary["updates"] == 2
     with open_store(out) as store:

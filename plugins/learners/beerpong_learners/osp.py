@@ -317,7 +317,7 @@ class OneStepPilco(BaseLearner):
         target = float(cup_position[1])
         if len(self.y_) == 0:  # nothing known yet: the initial guess
             return self.theta_[None, :]
-        if not self.prior_ and len(self.history_) < self.n_initial:
+        if self._loaded_gp is None and not self.prior_ and 1 <= len(self.history_) < self.n_initial:
             # an initial design around the first guess (no warm start): the model sees more than one family
             return self.clip(self.history_[0].parameters
                              + self.initial_std * self.rng_.standard_normal(self.n_params_))[None, :]
