@@ -23,9 +23,10 @@ the ball with it.  Two readings of what the holder can exert are implemented
   ``f_release`` in any direction; release at the first step where
   ``||g - a_rack|| >= f_release / m_ball``.  At rest the left side is ``|g|``,
   so the threshold must exceed 9.81 m/s^2.  Measured with the paper's
-  initialisation (``tools/release_scan.py``): throws release in the
-  first 1-55 ms of the movement, at under 1 m/s, because a DMP's
-  acceleration peaks as it starts; no throw reaches the far half of the table.
+  initialisation (``tools/release_scan.py --rule norm``, 360 throws over 36
+  settings): median releases 1-55 ms into the movement at <= 0.84 m/s,
+  because a DMP's acceleration peaks as it starts; 1 of 360 throws comes
+  down on the table (131 of 360 with the directional reading).
 * ``"directional"`` (default), "the ball lies loosely in the end-effector":
   the holder is a cup that can *push* the ball as hard as needed but can
   hold it back against leaving through its opening with at most

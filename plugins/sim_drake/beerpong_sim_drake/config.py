@@ -37,7 +37,7 @@ class DrakeSimConfig:
 
     # --- robot mounting: hanging from the ceiling, arm straight down at q = 0
     base_height: float = 2.8  # m, base frame origin above the floor (our choice, see docs/scene.md)
-    # Positions of the three non-actuated... held joints (rad): base_yaw, shoulder_yaw, wrist_yaw, palm_yaw.
+    # Angles (rad) at which the four unused joints are held (welded): base_yaw, shoulder_yaw, wrist_yaw, palm_yaw.
     held_joints: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     # Start posture of the three active joints (shoulder_pitch, elbow, wrist_pitch), rad; the DMPs' y0.
     start_posture: tuple[float, float, float] = (0.6, 0.3, 0.3)
