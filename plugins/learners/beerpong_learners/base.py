@@ -50,7 +50,6 @@ class BaseLearner:
         self.prior_: list[Rollout] = []  # warm-start rollouts
         self.n_updates_ = 0
         self.best_rollout_: Rollout | None = None
-        self._pending: np.ndarray | None = None
         self._setup()
 
     def _setup(self) -> None:
@@ -66,7 +65,6 @@ class BaseLearner:
         if not hasattr(self, "theta_"):
             raise RuntimeError(f"{type(self).__name__}.ask() before setup()")
         batch = np.atleast_2d(self._propose(np.asarray(cup_position, dtype=float)))  # (n_batch, n_params)
-        self._pending = batch
         return batch.copy()
 
     def tell(self, rollouts: Sequence[Rollout]) -> None:
@@ -77,7 +75,6 @@ class BaseLearner:
                 self.best_rollout_ = r
         self._update(rollouts)
         self.n_updates_ += 1
-        self._pending = None
 
     @property
     def best_params_(self) -> np.ndarray:

@@ -264,8 +264,10 @@ class OneStepPilco(BaseLearner):
         self.gp1_.fixed_noise = noise_var
         if refit and len(self.y1_) >= 3:
             self.gp1_.fit(self.X_, self.y1_, optimize=True, n_restarts=0 if self.gp1_.is_fitted else None)
+        elif self.gp1_.is_fitted:
+            self.gp1_.set_data(self.X_, self.y1_)
         else:
-            self.gp1_.set_data(self.X_, self.y1_) if self.gp1_.is_fitted else self.gp1_.fit(self.X_, self.y1_, optimize=False)
+            self.gp1_.fit(self.X_, self.y1_, optimize=False)
 
     def _first_bounce_factor(self, target: float):
         """``theta -> (log P(first contact < target - margin), gradient)`` from the second GP, or None."""
