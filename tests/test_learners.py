@@ -460,3 +460,23 @@ def test_osp_initial_design_comes_before_planning_and_not_after_a_warm_start(toy
     warm.warm_start(list(learner.history_))
     warm.ask(cup)
     assert warm.last_plan_ is not None  # warm data: plan at once
+
+
+@pytest.mark.parametrize("first_bounce_min", [0.0, 1.2])
+def test_osp_first_bounce_factor_gradient_matches_finite_differences(first_bounce_min):
+    from beerpong_core.testing import LineSimulator
+
+    sim = LineSimulator()
+    learner = OneStepPilco(first_bounce_min=first_bounce_min, n_initial=1)
+    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    rng = np.random.default_rng(0)
+    learner.tell([sim.simulate(x, sim.cup_position(2.8)) for x in rng.normal(0.0, 0.3, (12, P))])
+    learner._fit()
+    factor = learner._first_bounce_factor(2.8)
+    for _ in range(3):
+        theta = rng.normal(0.0, 0.3, P)
+        value, grad = factor(theta)
+        assert value <= 0.0  # the log of a probability
+        eps = 1e-6
+        fd = np.array([(factor(theta + eps * e)[0] - factor(theta - eps * e)[0]) / (2 * eps) for e in np.eye(P)])
+        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)

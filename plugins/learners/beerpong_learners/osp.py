@@ -48,7 +48,9 @@ first).  A second GP models the y of the first contact, and the objective is
 multiplied by the probability that the first contact lands at least
 ``first_bounce_margin`` (0.3 m) in front of the cup,
 ``Phi((t - margin - mu1) / sd1)``, with its analytic gradient
-(``first_bounce_margin = 0`` turns it off: the paper's OSP).
+(``first_bounce_margin = 0`` turns it off: the paper's OSP).  With
+``first_bounce_min > 0`` the factor is ``P(first_bounce_min < y1 < t - margin)``
+(off by default: it did not help, see ``docs/learners.md``).
 **Initial design** (``n_initial`` = 8; 1 is the paper's single start):
 the first ``n_initial`` rollouts of a cold start are the initial guess and
 perturbations of it, ``N(0, initial_std^2 I)``, before planning begins.
@@ -156,6 +158,11 @@ def first_contact(r: Rollout) -> float:
     return float(r.bounces[0].position[1])
 
 
+def _log_phi(z: float) -> float:
+    """Log of the standard normal density."""
+    return -0.5 * z * z - 0.5 * math.log(2.0 * math.pi)
+
+
 class OneStepPilco(BaseLearner):
     name = "osp"
     hyperparameters: ClassVar = {
@@ -163,7 +170,7 @@ class OneStepPilco(BaseLearner):
         "noise_min": float, "noise_max": float, "noise_ramp": int, "refit_every": int, "n_restarts": int,
         "max_replans": int, "log_scale": bool, "length_scale_prior": float, "trust_region": float,
         "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
-        "n_initial": int, "initial_std": float,
+        "n_initial": int, "initial_std": float, "first_bounce_min": float,
     }
 
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
@@ -171,7 +178,8 @@ class OneStepPilco(BaseLearner):
                  noise_ramp: int = 50, refit_every: int = 5, n_restarts: int = 2, max_replans: int = 3,
                  log_scale: bool = True, length_scale_prior: float = 0.5, trust_region: float = 0.25,
                  min_step: float = 0.01, target: str = "d2", rim_height: float = 0.12,
-                 first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3) -> None:
+                 first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
+                 first_bounce_min: float = 0.0) -> None:
         self.b = b
         self.kappa = kappa
         self.n_starts = n_starts
@@ -190,6 +198,7 @@ class OneStepPilco(BaseLearner):
         self.target = target
         self.first_bounce_margin = first_bounce_margin
         self.n_initial = n_initial
+        self.first_bounce_min = first_bounce_min
         self.initial_std = initial_std
         self.rim_height = rim_height
         if target not in ("d2", "rim"):
@@ -276,15 +285,32 @@ class OneStepPilco(BaseLearner):
         gp1, limit = self.gp1_, target - self.first_bounce_margin
         noise = self.noise_std() ** 2
 
+        low = self.first_bounce_min if self.first_bounce_min > 0 else None
+
         def log_factor(theta: np.ndarray) -> tuple[float, np.ndarray]:
             mu, var, dmu, dvar = gp1.predict_with_grad(theta)
             s2 = float(var) + noise
             sd = math.sqrt(s2)
-            z = (limit - float(mu)) / sd
-            log_p = float(log_ndtr(z))
-            ratio = math.exp(-0.5 * z * z - 0.5 * math.log(2 * math.pi) - log_p)  # phi(z) / Phi(z)
-            dz = -np.asarray(dmu) / sd - z / (2.0 * s2) * np.asarray(dvar)
-            return log_p, ratio * dz
+            dmu, dvar = np.asarray(dmu), np.asarray(dvar)
+
+            def z_and_grad(bound: float) -> tuple[float, np.ndarray]:
+                z = (bound - float(mu)) / sd
+                return z, -dmu / sd - z / (2.0 * s2) * dvar
+
+            z_hi, dz_hi = z_and_grad(limit)
+            if low is None:  # P(y1 < limit)
+                log_p = float(log_ndtr(z_hi))
+                return log_p, math.exp(_log_phi(z_hi) - log_p) * dz_hi
+            # P(low < y1 < limit) = Phi(z_hi) - Phi(z_lo), computed on the side where it does not cancel
+            z_lo, dz_lo = z_and_grad(low)
+            # (Phi(z_hi) - Phi(z_lo) = Phi(-z_lo) - Phi(-z_hi): take the side away from the tail)
+            a, b = (log_ndtr(z_hi), log_ndtr(z_lo)) if z_hi > 0 else (log_ndtr(-z_lo), log_ndtr(-z_hi))
+            gap = -math.expm1(float(b) - float(a))  # 1 - Phi(.)/Phi(.), accurate when they are close
+            if not gap > 0:  # the interval's probability underflows: no usable slope
+                return -745.0, np.zeros_like(dmu)
+            log_p = float(a) + math.log(gap)
+            grad = math.exp(_log_phi(z_hi) - log_p) * dz_hi - math.exp(_log_phi(z_lo) - log_p) * dz_lo
+            return log_p, grad
 
         return log_factor
 
