@@ -166,7 +166,7 @@ def gp_plot(files, out, holdout, seed, allow_mixed_sim) -> None:
     m = heldout_metrics(gp, X[test], y[test])
     ax.set_xlabel("observed d2 (m)")
     ax.set_ylabel("predicted d2 (m)")
-    ax.set_title(f"GP forward model: RMSE {m['rmse']:.3f} m on {m['n']} held-out rollouts")
+    ax.set_title(f"GP forward model: RMSE {m['rmse']:.3f} m on {m['n']} held-out rollouts", fontsize=10)
     ax.legend()
     fig.tight_layout()
     fig.savefig(out, dpi=120)
