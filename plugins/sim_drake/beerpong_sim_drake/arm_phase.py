@@ -144,10 +144,6 @@ class ArmPhase:
             axis[i] = pose.rotation().multiply(self._opening)
         return pos, axis
 
-    def holder_positions(self, q: np.ndarray) -> np.ndarray:
-        """(n, 3) world positions of the held ball's centre for active-joint positions ``q`` (n, 3)."""
-        return self.holder_poses(q)[0]
-
     def release_margin(self, acc: np.ndarray, axis: np.ndarray) -> np.ndarray:
         """(n,) the left side of the release rule for rack accelerations (n, 3) and opening axes (n, 3)."""
         rel = GRAVITY - acc  # the free ball's acceleration relative to the rack
