@@ -260,15 +260,19 @@ class OneStepPilco(BaseLearner):
         frac = min(1.0, len(self.y_) / float(self.noise_ramp))
         return self.noise_min + (self.noise_max - self.noise_min) * frac
 
+    def _new_gp(self, noise_var: float) -> GaussianProcess:
+        """A GP with this learner's settings (log-normal length-scale prior, fixed noise, seeded)."""
+        return GaussianProcess(n_restarts=self.n_restarts, fixed_noise=noise_var,
+                               length_scale_prior=(math.log(self.length_scale_prior), 1.0),
+                               random_state=int(self.rng_.integers(2**31)))
+
     def _fit_first_contact(self, refit: bool) -> None:
         """The second GP, theta -> y of the first contact, on the same schedule as the first."""
         if self.first_bounce_margin <= 0:
             return
         noise_var = self.noise_std() ** 2
         if self.gp1_ is None:
-            self.gp1_ = GaussianProcess(n_restarts=self.n_restarts, fixed_noise=noise_var,
-                                        length_scale_prior=(math.log(self.length_scale_prior), 1.0),
-                                        random_state=int(self.rng_.integers(2**31)))
+            self.gp1_ = self._new_gp(noise_var)
             refit = True
         self.gp1_.fixed_noise = noise_var
         if refit and len(self.y1_) >= 3:
@@ -318,10 +322,7 @@ class OneStepPilco(BaseLearner):
         self._fit_first_contact(refit=self.gp_ is None or self._since_refit >= self.refit_every)
         noise_var = self.noise_std() ** 2
         if self.gp_ is None:
-            prior = (math.log(self.length_scale_prior), 1.0)
-            self.gp_ = self._loaded_gp or GaussianProcess(
-                n_restarts=self.n_restarts, fixed_noise=noise_var, length_scale_prior=prior,
-                random_state=int(self.rng_.integers(2**31)))
+            self.gp_ = self._loaded_gp or self._new_gp(noise_var)
             self.gp_.fixed_noise = noise_var
             self.gp_.fit(self.X_, self.y_, optimize=len(self.y_) >= 3)
             self._since_refit = 0
