@@ -22,7 +22,7 @@ from beerpong_core.protocols import Learner, Simulator
 from beerpong_core.rollout import Bounce, Rollout
 from beerpong_core.scenarios import ShiftingScenario, StaticScenario
 from beerpong_learners.fd import FiniteDifferenceLearner, least_squares_gradient
-from beerpong_learners.osp import OneStepPilco, model_target
+from beerpong_learners.osp import OneStepPilco, in_forward_model, interval_log_prob, model_target, second_bounce_time
 from beerpong_learners.osp_objective import objective_mu_var_and_grad
 from beerpong_learners.power import PowerLearner, power_update
 
@@ -107,6 +107,11 @@ class SmoothD2Simulator:
 
     def parameter_bounds(self):
         return np.r_[-1.0, -1.0, -2.0, np.full(P - 3, -2.0)], np.r_[3.0, 3.0, 2.0, np.full(P - 3, 2.0)]
+
+
+#: OSP's settings on the toy: it has no table edge (its first bounce, at d2 / 2, comes down as near as
+#: 1 m, where the Drake scene's table begins), so the first bounce's lower bound is off.
+TOY_OSP = {"first_bounce_min": 0.0}
 
 
 @pytest.fixture(scope="module")
@@ -335,9 +340,11 @@ def test_model_target_cases():
     # ... wherever the second one was
     on_rim = full.replace(bounces=(b1, Bounce(b2.time, b2.position, "cup_rim")))
     assert model_target(on_rim) == on_rim.d2
-    # released, one table bounce, the episode over before the second (a lob): a failure, d2 = 0
+    # released, one table bounce, the episode over before the second (a lob): where it would have come
+    # down (the same flight: 1.4 + 3 t_down), or 0 with late_bounce="zero"
     lob = full.replace(bounces=(b1,), reward=0.0, end_time=0.6, final_position=_flight(b1.position, (3.0, 2.0), 0.2))
-    assert model_target(lob) == 0.0
+    assert model_target(lob) == pytest.approx(1.4 + 3.0 * t_down, abs=1e-9)
+    assert model_target(lob, late_bounce="zero") == 0.0
     # first contact with the cup: against the rule, 0 like a failure; with the floor: where it came down
     assert model_target(full.replace(bounces=(Bounce(0.5, [0, 2.8, 0.82], "cup_bottom"), b2))) == 0.0
     assert model_target(full.replace(bounces=(Bounce(0.5, [0, 4.1, 0.02], "floor"),))) == 4.1
@@ -354,13 +361,40 @@ def test_model_target_cases():
     t_rim = max(np.roots([-0.5 * G, 2.0, 0.82 - rim_z]).real)  # the later root: on the way down
     assert model_target(full, target="rim", rim_height=0.12) == pytest.approx(1.4 + 3.0 * t_rim, abs=1e-9)
     assert model_target(full, target="rim", rim_height=5.0) == full.d2  # never that high: d2 itself
+    assert model_target(lob, target="rim", rim_height=0.12) == pytest.approx(1.4 + 3.0 * t_rim, abs=1e-9)
+
+
+def test_second_bounce_time_and_the_d2_model_data_cases():
+    """The deadline model's target and which rollouts the d2 model is fitted on, case by case."""
+    cup = CUP
+    b1 = Bounce(0.4, [0.0, 1.4, 0.82], "table")
+    t_down = 2 * 2.0 / G
+    b2 = Bounce(0.4 + t_down, _flight(b1.position, (3.0, 2.0), t_down), "table")
+    full = Rollout(parameters=np.zeros(P), cup_position=cup, reward=0.5, release_time=0.1, bounces=(b1, b2),
+                   final_position=[0.0, 3.3, 0.0], end_time=1.2)
+    assert second_bounce_time(full) == pytest.approx(b2.time, abs=1e-12)
+    assert in_forward_model(full)
+    # a lob: the episode ended in the flight after the first bounce; exact from the same flight
+    lob = full.replace(bounces=(b1,), reward=0.0, end_time=0.6, final_position=_flight(b1.position, (3.0, 2.0), 0.2))
+    assert second_bounce_time(lob) == pytest.approx(0.4 + t_down, abs=1e-9)
+    assert in_forward_model(lob) and not in_forward_model(lob, late_bounce="zero")
+    # into the cup second: the time the flight comes down to the table's plane (the cup bottom is about there)
+    in_cup = full.replace(bounces=(b1, Bounce(b2.time - 0.05, _flight(b1.position, (3.0, 2.0), t_down - 0.05), "cup_wall")))
+    assert second_bounce_time(in_cup) == pytest.approx(b2.time, abs=1e-9)
+    # first contact not the table: no second-bounce time, and not a d2 data point (except with d2_data="all")
+    for first in (Bounce(0.5, [0, 2.8, 0.82], "cup_bottom"), Bounce(0.5, [0, 0.7, 0.02], "floor")):
+        r = full.replace(bounces=(first, b2))
+        assert math.isnan(second_bounce_time(r)) and not in_forward_model(r) and in_forward_model(r, d2_data="all")
+    for r in (full.replace(status="no_release"), full.replace(bounces=()), full.replace(status="solver_failed"),
+              Rollout(parameters=np.zeros(P), cup_position=cup, reward=0.0)):
+        assert math.isnan(second_bounce_time(r)) and not in_forward_model(r)
 
 
 def osp_rollouts_to_success(sim, seed: int, target: float, prior=(), limit: int = 25) -> int | None:
     """1-based index of OSP's first success at ``target`` (None within ``limit``), from the paper's init.
 
     ``n_initial=1``: the paper's single start, so these tests measure the model-based search itself."""
-    learner = OneStepPilco(n_initial=1)
+    learner = OneStepPilco(n_initial=1, **TOY_OSP)
     learner.setup(P, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
     if prior:
         learner.warm_start(list(prior))
@@ -400,7 +434,7 @@ def test_osp_warm_started_at_other_cups_reaches_a_new_cup_faster(toy):
 
 def test_osp_plans_for_the_new_cup_right_after_a_move(toy):
     seed = 1
-    learner = OneStepPilco()
+    learner = OneStepPilco(**TOY_OSP)
     learner.setup(P, toy.parameter_bounds(), toy.initial_parameters(np.random.default_rng(seed)), seed)
     scenario = ShiftingScenario(cup=2.8, cup_range=toy.cup_range, every=10, seed=seed)
     seen = {}
@@ -432,7 +466,7 @@ def test_osp_plans_for_the_new_cup_right_after_a_move(toy):
 
 
 def test_osp_under_a_static_scenario_through_run_learning(toy):
-    learner = OneStepPilco(n_initial=1)
+    learner = OneStepPilco(n_initial=1, **TOY_OSP)
     learner.setup(P, toy.parameter_bounds(), toy.initial_parameters(np.random.default_rng(3)), 3)
     result = run_learning(toy, learner, StaticScenario(cup=2.4), n_rollouts=12)
     assert result.first_success is not None and result.first_success <= 12
@@ -460,6 +494,32 @@ def test_osp_initial_design_comes_before_planning_and_not_after_a_warm_start(toy
     warm.warm_start(list(learner.history_))
     warm.ask(cup)
     assert warm.last_plan_ is not None  # warm data: plan at once
+
+
+@pytest.mark.parametrize("low, high", [(None, 2.5), (1.2, None), (1.2, 2.5), (2.4, 2.5), (-3.0, -2.0)])
+def test_interval_log_prob_matches_quadrature_and_finite_differences(low, high):
+    from scipy.integrate import quad
+    from scipy.stats import norm
+
+    from beerpong_learners.gp import GaussianProcess
+
+    rng = np.random.default_rng(1)
+    X = rng.normal(0.0, 0.3, (15, 4))
+    gp = GaussianProcess(fixed_noise=1e-4).fit(X, 2.0 + X @ [1.0, -0.5, 0.3, 0.2] + 0.1 * np.sin(3 * X[:, 0]))
+    for theta in rng.normal(0.0, 0.4, (3, 4)):
+        value, grad = interval_log_prob(gp, theta, 0.01, low, high)
+        mu, var = gp.predict(theta[None, :])
+        sd = math.sqrt(float(var[0]) + 0.01)
+        # independent reference: quadrature of the density, scaled by its value at the interval's end nearest mu
+        lo, hi = (-np.inf if low is None else low), (np.inf if high is None else high)
+        near = float(np.clip(mu[0], lo, hi))
+        mass, _ = quad(lambda y: math.exp(norm.logpdf(y, mu[0], sd) - norm.logpdf(near, mu[0], sd)), lo, hi,
+                       points=None if not (np.isfinite(lo) and np.isfinite(hi)) else [near], epsabs=0, epsrel=1e-11)
+        assert value == pytest.approx(math.log(mass) + norm.logpdf(near, mu[0], sd), rel=1e-7, abs=1e-8)
+        eps = 1e-6
+        fd = [(interval_log_prob(gp, theta + eps * e, 0.01, low, high)[0]
+               - interval_log_prob(gp, theta - eps * e, 0.01, low, high)[0]) / (2 * eps) for e in np.eye(4)]
+        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
 
 
 @pytest.mark.parametrize("first_bounce_min", [0.0, 1.2])

@@ -79,14 +79,13 @@ import math
 from typing import ClassVar, Sequence
 
 import numpy as np
+from scipy.special import log_ndtr
 
 from beerpong_core.rollout import Rollout
 
 from .base import BaseLearner
 from .gp import GaussianProcess
-from scipy.special import log_ndtr
-
-from .osp_objective import plan
+from .osp_objective import best_candidate, log_objective_mu_var_and_grad, plan
 
 __all__ = ["OneStepPilco", "model_target"]
 
@@ -94,8 +93,8 @@ __all__ = ["OneStepPilco", "model_target"]
 GRAVITY = 9.81  # m/s^2
 
 
-def _flight_after_first_bounce(r: Rollout) -> tuple[float, float, float, float] | None:
-    """``(y1, z1, vy, vz)`` of the free flight leaving the first bounce, or None.
+def _flight_after_first_bounce(r: Rollout) -> tuple[float, float, float, float, float] | None:
+    """``(t1, y1, z1, vy, vz)`` of the free flight leaving the first bounce, or None.
 
     Between the first bounce and the next contact (or the end of the
     episode) the ball is a projectile (no drag), so the first bounce and the
@@ -113,19 +112,28 @@ def _flight_after_first_bounce(r: Rollout) -> tuple[float, float, float, float] 
         return None
     vy = (p2[1] - b1.position[1]) / dt
     vz = (p2[2] - b1.position[2] + 0.5 * GRAVITY * dt**2) / dt
-    return float(b1.position[1]), float(b1.position[2]), float(vy), float(vz)
+    return float(b1.time), float(b1.position[1]), float(b1.position[2]), float(vy), float(vz)
+
+
+def _descent(r: Rollout, height: float | None) -> tuple[float, float]:
+    """``(y, t)`` where and when the flight after the first bounce comes down through z = ``height``.
+
+    ``height=None`` is the first bounce's own height (the table plane). ``(NaN, NaN)`` if never.
+    """
+    flight = _flight_after_first_bounce(r)
+    if flight is None:
+        return math.nan, math.nan
+    t1, y1, z1, vy, vz = flight
+    disc = vz**2 - 2.0 * GRAVITY * ((z1 if height is None else height) - z1)
+    if disc < 0:
+        return math.nan, math.nan
+    dt = (vz + math.sqrt(disc)) / GRAVITY
+    return y1 + vy * dt, t1 + dt
 
 
 def descent_crossing(r: Rollout, height: float) -> float:
     """y where the flight after the first bounce comes down through the plane z = ``height`` (NaN if never)."""
-    flight = _flight_after_first_bounce(r)
-    if flight is None:
-        return math.nan
-    y1, z1, vy, vz = flight
-    disc = vz**2 - 2.0 * GRAVITY * (height - z1)
-    if disc < 0:
-        return math.nan
-    return y1 + vy * (vz + math.sqrt(disc)) / GRAVITY
+    return _descent(r, height)[0]
 
 
 def rim_crossing(r: Rollout, rim_height: float) -> float:
@@ -136,7 +144,23 @@ def rim_crossing(r: Rollout, rim_height: float) -> float:
     return descent_crossing(r, float(r.cup_position[2]) + rim_height)
 
 
-def model_target(r: Rollout, target: str = "d2", rim_height: float = 0.12) -> float:
+def _table_first(r: Rollout) -> bool:
+    return (r.status not in ("invalid_parameters", "solver_failed", "no_release") and r.released
+            and r.n_bounces >= 1 and r.bounces[0].body == "table")
+
+
+def second_bounce_time(r: Rollout) -> float:
+    """When the flight after a first bounce on the table comes back down to the table's plane (s).
+
+    The third model's target (the deadline constraint): exact (a projectile
+    between two contacts) whether the second bounce came within the episode
+    or, for a high lob, would have come after it.  NaN where the first
+    contact was not the table or the flight is unknown.
+    """
+    return _descent(r, None)[1] if _table_first(r) else math.nan
+
+
+def model_target(r: Rollout, target: str = "d2", rim_height: float = 0.12, late_bounce: str = "extrapolate") -> float:
     """What the forward model learns from a rollout (see the module docstring)."""
     if r.status in ("invalid_parameters", "solver_failed", "no_release") or not r.released or r.n_bounces < 1:
         return 0.0
@@ -145,10 +169,25 @@ def model_target(r: Rollout, target: str = "d2", rim_height: float = 0.12) -> fl
         return 0.0  # straight into (or onto) the cup: against the game's rule, steer away like a failure
     if first == "floor":
         return float(r.bounces[0].position[1])  # flew past the table: where it came down
-    if r.n_bounces < 2:
-        return 0.0  # no second bounce within the episode (a lob too high, or the ball left the scene)
-    y = rim_crossing(r, rim_height) if target == "rim" else float(r.d2)
-    return y if math.isfinite(y) else float(r.d2)
+    late = r.n_bounces < 2  # no second bounce within the episode: a lob too high
+    if late and late_bounce == "zero":
+        return 0.0
+    y = rim_crossing(r, rim_height) if target == "rim" else math.nan
+    if math.isfinite(y):
+        return y
+    if late:  # where it would have come down, had the episode gone on
+        y = descent_crossing(r, float(r.bounces[0].position[2]))
+        return y if math.isfinite(y) else 0.0
+    return float(r.d2)
+
+
+def in_forward_model(r: Rollout, d2_data: str = "table", target: str = "d2", rim_height: float = 0.12,
+                     late_bounce: str = "extrapolate") -> bool:
+    """Whether the rollout is a data point of the d2 model (``d2_data="all"``: every rollout, the paper's)."""
+    if d2_data == "all":
+        return True
+    return _table_first(r) and (r.n_bounces >= 2 or late_bounce == "extrapolate") \
+        and math.isfinite(model_target(r, target, rim_height, late_bounce))
 
 
 def first_contact(r: Rollout) -> float:
@@ -163,6 +202,65 @@ def _log_phi(z: float) -> float:
     return -0.5 * z * z - 0.5 * math.log(2.0 * math.pi)
 
 
+def _log_interval(mu: np.ndarray, sd: np.ndarray, low: float | None, high: float | None) -> np.ndarray:
+    """``log P(low < y < high)`` for ``y ~ N(mu, sd^2)``, elementwise (see :func:`interval_log_prob`)."""
+    mu, sd = np.asarray(mu, dtype=float), np.asarray(sd, dtype=float)
+    if low is None and high is None:
+        return np.zeros_like(mu)
+    if low is None:
+        return log_ndtr((high - mu) / sd)
+    if high is None:
+        return log_ndtr((mu - low) / sd)
+    z_lo, z_hi = (low - mu) / sd, (high - mu) / sd
+    a = np.where(z_lo > 0, log_ndtr(-z_lo), log_ndtr(z_hi))
+    b = np.where(z_lo > 0, log_ndtr(-z_hi), log_ndtr(z_lo))
+    gap = -np.expm1(b - a)
+    return np.where(gap > 0, a + np.log(np.where(gap > 0, gap, 1.0)), -745.0)
+
+
+def interval_log_prob(gp: GaussianProcess, theta: np.ndarray, noise_var: float,
+                      low: float | None = None, high: float | None = None) -> tuple[float, np.ndarray]:
+    """``log P(low < y < high)`` for the GP's prediction ``y ~ N(mu(theta), var(theta) + noise_var)``, and its gradient.
+
+    ``low`` or ``high`` None leaves that side open.  Computed in logs on the
+    side where it does not cancel, so a constraint far from being met keeps a
+    slope instead of underflowing.
+    """
+    mu, var, dmu, dvar = gp.predict_with_grad(theta)
+    s2 = float(var) + noise_var
+    sd = math.sqrt(s2)
+    dmu, dvar = np.asarray(dmu), np.asarray(dvar)
+
+    def z_and_grad(bound: float) -> tuple[float, np.ndarray]:
+        z = (bound - float(mu)) / sd
+        return z, -dmu / sd - z / (2.0 * s2) * dvar
+
+    if low is None and high is None:
+        return 0.0, np.zeros_like(dmu)
+    if low is None:  # P(y < high) = Phi(z_hi)
+        z, dz = z_and_grad(high)
+        log_p = float(log_ndtr(z))
+        return log_p, math.exp(_log_phi(z) - log_p) * dz
+    if high is None:  # P(y > low) = Phi(-z_lo)
+        z, dz = z_and_grad(low)
+        log_p = float(log_ndtr(-z))
+        return log_p, -math.exp(_log_phi(z) - log_p) * dz
+    z_hi, dz_hi = z_and_grad(high)
+    z_lo, dz_lo = z_and_grad(low)
+    # Phi(z_hi) - Phi(z_lo) = Phi(-z_lo) - Phi(-z_hi): difference the two smaller tails (no cancellation)
+    a, b = (log_ndtr(-z_lo), log_ndtr(-z_hi)) if z_lo > 0 else (log_ndtr(z_hi), log_ndtr(z_lo))
+    gap = -math.expm1(float(b) - float(a))  # 1 - Phi(.)/Phi(.), accurate when they are close
+    if not gap > 0:  # the interval's probability underflows: no usable slope
+        return -745.0, np.zeros_like(dmu)
+    log_p = float(a) + math.log(gap)
+    grad = math.exp(_log_phi(z_hi) - log_p) * dz_hi - math.exp(_log_phi(z_lo) - log_p) * dz_lo
+    return log_p, grad
+
+
+#: Noise std (s) of the second-bounce-time model: the simulator is exact, this only regularises.
+T2_NOISE_STD = 0.01
+
+
 class OneStepPilco(BaseLearner):
     name = "osp"
     hyperparameters: ClassVar = {
@@ -170,7 +268,8 @@ class OneStepPilco(BaseLearner):
         "noise_min": float, "noise_max": float, "noise_ramp": int, "refit_every": int, "n_restarts": int,
         "max_replans": int, "log_scale": bool, "length_scale_prior": float, "trust_region": float,
         "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
-        "n_initial": int, "initial_std": float, "first_bounce_min": float,
+        "n_initial": int, "initial_std": float, "first_bounce_min": float, "late_bounce": str,
+        "deadline": float, "d2_data": str, "max_sd": float, "n_seeds": int,
     }
 
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
@@ -179,7 +278,9 @@ class OneStepPilco(BaseLearner):
                  log_scale: bool = True, length_scale_prior: float = 0.5, trust_region: float = 0.25,
                  min_step: float = 0.01, target: str = "d2", rim_height: float = 0.12,
                  first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
-                 first_bounce_min: float = 0.0) -> None:
+                 first_bounce_min: float = 1.0, late_bounce: str = "extrapolate",
+                 deadline: float = 2.0, d2_data: str = "table", max_sd: float = 0.2,
+                 n_seeds: int = 3) -> None:
         self.b = b
         self.kappa = kappa
         self.n_starts = n_starts
@@ -201,13 +302,30 @@ class OneStepPilco(BaseLearner):
         self.first_bounce_min = first_bounce_min
         self.initial_std = initial_std
         self.rim_height = rim_height
-        if target not in ("d2", "rim"):
-            from beerpong_core.errors import ConfigError
+        self.late_bounce = late_bounce
+        self.deadline = deadline
+        self.d2_data = d2_data
+        self.max_sd = max_sd
+        self.n_seeds = n_seeds
+        from beerpong_core.errors import ConfigError
 
+        if target not in ("d2", "rim"):
             raise ConfigError(f"osp: target must be 'd2' or 'rim', got {target!r}", "use --set target=d2 or target=rim")
+        if late_bounce not in ("extrapolate", "zero"):
+            raise ConfigError(f"osp: late_bounce must be 'extrapolate' or 'zero', got {late_bounce!r}",
+                              "use --set late_bounce=extrapolate or late_bounce=zero")
+        if d2_data not in ("table", "all"):
+            raise ConfigError(f"osp: d2_data must be 'table' or 'all', got {d2_data!r}",
+                              "use --set d2_data=table or d2_data=all")
+        if not (math.isfinite(max_sd) and max_sd >= 0):
+            raise ConfigError(f"osp: max_sd must be a std in metres >= 0, got {max_sd!r}",
+                              "use --set max_sd=0.2 (0 lets plans go wherever the model is unsure)")
+        if not (math.isfinite(deadline) and deadline >= 0):
+            raise ConfigError(f"osp: deadline must be a time in seconds >= 0, got {deadline!r}",
+                              "use --set deadline=2.0 (0 turns the deadline constraint off)")
         self._check_positive(trust_region=trust_region, b=b, n_starts=n_starts, start_var=start_var, max_distance=max_distance,
                              noise_min=noise_min, noise_max=noise_max, noise_ramp=noise_ramp,
-                             refit_every=refit_every, length_scale_prior=length_scale_prior)
+                             refit_every=refit_every, length_scale_prior=length_scale_prior, n_seeds=n_seeds)
 
     batch_size = 1
 
@@ -215,27 +333,38 @@ class OneStepPilco(BaseLearner):
     def _setup(self) -> None:
         self.X_ = np.empty((0, self.n_params_))  # (n, n_params) model inputs
         self.y_ = np.empty(0)  # (n,) model targets (d2, m)
+        self.in_model_ = np.empty(0, dtype=bool)  # (n,) which points the d2 model is fitted on
         self.y1_ = np.empty(0)  # (n,) first-contact y (m), the second model's targets
+        self.t2_ = np.empty(0)  # (n,) time of the second bounce (s), NaN where undefined: the third model's
         self.gp1_: GaussianProcess | None = None
+        self.gp2_: GaussianProcess | None = None
         self.discarded_: list[np.ndarray] = []
         self.gp_: GaussianProcess | None = None
         self._since_refit = 0
         self.last_plan_ = None
         self._loaded_gp: GaussianProcess | None = None
 
-    def _add(self, thetas: np.ndarray, targets: np.ndarray, first: np.ndarray | float | None = None) -> None:
+    def _add(self, thetas: np.ndarray, targets: np.ndarray, first: np.ndarray | float | None = None,
+             t2: np.ndarray | float | None = None, in_model: np.ndarray | bool = True) -> None:
         targets = np.atleast_1d(np.asarray(targets, dtype=float))
+        self.in_model_ = np.concatenate([self.in_model_, np.broadcast_to(in_model, targets.shape)])
         self.X_ = np.vstack([self.X_, np.atleast_2d(thetas)])
         self.y_ = np.concatenate([self.y_, targets])
         self.y1_ = np.concatenate([self.y1_, targets if first is None else np.atleast_1d(first)])
+        self.t2_ = np.concatenate([self.t2_, np.full(len(targets), np.nan) if t2 is None else np.atleast_1d(t2)])
         self._since_refit += len(targets)
+
+    def _add_rollouts(self, rollouts: Sequence[Rollout]) -> None:
+        self._add(np.array([r.parameters for r in rollouts]), np.array([self._target(r) for r in rollouts]),
+                  np.array([first_contact(r) for r in rollouts]), np.array([second_bounce_time(r) for r in rollouts]),
+                  np.array([in_forward_model(r, self.d2_data, self.target, self.rim_height, self.late_bounce)
+                            for r in rollouts], dtype=bool))
 
     def warm_start(self, rollouts: Sequence[Rollout]) -> None:
         super().warm_start(rollouts)
         good = [r for r in rollouts if r.parameters.shape == (self.n_params_,) and np.all(np.isfinite(r.parameters))]
         if good:
-            self._add(np.array([r.parameters for r in good]), np.array([self._target(r) for r in good]),
-                      np.array([first_contact(r) for r in good]))
+            self._add_rollouts(good)
             self._since_refit = self.refit_every  # refit on the first proposal
 
     def load_model(self, path: str) -> None:
@@ -254,7 +383,7 @@ class OneStepPilco(BaseLearner):
         self._loaded_gp = gp
 
     def _target(self, r: Rollout) -> float:
-        return model_target(r, self.target, self.rim_height)
+        return model_target(r, self.target, self.rim_height, self.late_bounce)
 
     def noise_std(self) -> float:
         frac = min(1.0, len(self.y_) / float(self.noise_ramp))
@@ -266,101 +395,152 @@ class OneStepPilco(BaseLearner):
                                length_scale_prior=(math.log(self.length_scale_prior), 1.0),
                                random_state=int(self.rng_.integers(2**31)))
 
-    def _fit_first_contact(self, refit: bool) -> None:
-        """The second GP, theta -> y of the first contact, on the same schedule as the first."""
-        if self.first_bounce_margin <= 0:
-            return
-        noise_var = self.noise_std() ** 2
-        if self.gp1_ is None:
-            self.gp1_ = self._new_gp(noise_var)
-            refit = True
-        self.gp1_.fixed_noise = noise_var
-        if refit and len(self.y1_) >= 3:
-            self.gp1_.fit(self.X_, self.y1_, optimize=True, n_restarts=0 if self.gp1_.is_fitted else None)
-        elif self.gp1_.is_fitted:
-            self.gp1_.set_data(self.X_, self.y1_)
+    def _fit_aux(self, gp: GaussianProcess | None, y: np.ndarray, noise_var: float,
+                 refit: bool) -> GaussianProcess | None:
+        """Fit a constraint model on the points where its target ``y`` (n,) is defined; None without any."""
+        mask = np.isfinite(y)
+        if not mask.any():
+            return gp
+        X, y = self.X_[mask], y[mask]
+        if gp is None:
+            gp, refit = self._new_gp(noise_var), True
+        gp.fixed_noise = noise_var
+        if refit and len(y) >= 3:
+            gp.fit(X, y, optimize=True, n_restarts=0 if gp.is_fitted else None)
+        elif gp.is_fitted:
+            gp.set_data(X, y)
         else:
-            self.gp1_.fit(self.X_, self.y1_, optimize=False)
+            gp.fit(X, y, optimize=False)
+        return gp
+
+    def _fit_constraints(self, refit: bool) -> None:
+        """The first-contact and second-bounce-time models, on the same schedule as the forward model."""
+        if self.first_bounce_margin > 0:
+            self.gp1_ = self._fit_aux(self.gp1_, self.y1_, self.noise_std() ** 2, refit)
+        if self.deadline > 0:
+            self.gp2_ = self._fit_aux(self.gp2_, self.t2_, T2_NOISE_STD**2, refit)
 
     def _first_bounce_factor(self, target: float):
         """``theta -> (log P(first contact < target - margin), gradient)`` from the second GP, or None."""
         if self.gp1_ is None or self.first_bounce_margin <= 0:
             return None
-        gp1, limit = self.gp1_, target - self.first_bounce_margin
-        noise = self.noise_std() ** 2
-
+        gp1, high, noise = self.gp1_, target - self.first_bounce_margin, self.noise_std() ** 2
         low = self.first_bounce_min if self.first_bounce_min > 0 else None
+        return lambda theta: interval_log_prob(gp1, theta, noise, low, high)
 
-        def log_factor(theta: np.ndarray) -> tuple[float, np.ndarray]:
-            mu, var, dmu, dvar = gp1.predict_with_grad(theta)
-            s2 = float(var) + noise
-            sd = math.sqrt(s2)
-            dmu, dvar = np.asarray(dmu), np.asarray(dvar)
+    def _deadline_factor(self):
+        """``theta -> (log P(second bounce before the deadline), gradient)`` from the third GP, or None."""
+        if self.gp2_ is None or self.deadline <= 0:
+            return None
+        gp2, deadline = self.gp2_, self.deadline
+        return lambda theta: interval_log_prob(gp2, theta, T2_NOISE_STD**2, None, deadline)
 
-            def z_and_grad(bound: float) -> tuple[float, np.ndarray]:
-                z = (bound - float(mu)) / sd
-                return z, -dmu / sd - z / (2.0 * s2) * dvar
+    def _log_factor(self, target: float):
+        """The product of the constraint probabilities, in logs, or None without constraints."""
+        factors = [f for f in (self._first_bounce_factor(target), self._deadline_factor()) if f is not None]
+        if not factors:
+            return None
+        if len(factors) == 1:
+            return factors[0]
 
-            z_hi, dz_hi = z_and_grad(limit)
-            if low is None:  # P(y1 < limit)
-                log_p = float(log_ndtr(z_hi))
-                return log_p, math.exp(_log_phi(z_hi) - log_p) * dz_hi
-            # P(low < y1 < limit) = Phi(z_hi) - Phi(z_lo), computed on the side where it does not cancel
-            z_lo, dz_lo = z_and_grad(low)
-            # (Phi(z_hi) - Phi(z_lo) = Phi(-z_lo) - Phi(-z_hi): take the side away from the tail)
-            a, b = (log_ndtr(z_hi), log_ndtr(z_lo)) if z_hi > 0 else (log_ndtr(-z_lo), log_ndtr(-z_hi))
-            gap = -math.expm1(float(b) - float(a))  # 1 - Phi(.)/Phi(.), accurate when they are close
-            if not gap > 0:  # the interval's probability underflows: no usable slope
-                return -745.0, np.zeros_like(dmu)
-            log_p = float(a) + math.log(gap)
-            grad = math.exp(_log_phi(z_hi) - log_p) * dz_hi - math.exp(_log_phi(z_lo) - log_p) * dz_lo
-            return log_p, grad
+        def combined(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            parts = [f(theta) for f in factors]
+            return sum(p[0] for p in parts), sum(p[1] for p in parts)
 
-        return log_factor
+        return combined
 
     def _fit(self) -> GaussianProcess:
-        self._fit_first_contact(refit=self.gp_ is None or self._since_refit >= self.refit_every)
+        self._fit_constraints(refit=self.gp_ is None or self._since_refit >= self.refit_every)
         noise_var = self.noise_std() ** 2
+        X, y = self.X_[self.in_model_], self.y_[self.in_model_]  # (m, n_params), (m,)
         if self.gp_ is None:
             self.gp_ = self._loaded_gp or self._new_gp(noise_var)
             self.gp_.fixed_noise = noise_var
-            self.gp_.fit(self.X_, self.y_, optimize=len(self.y_) >= 3)
+            self.gp_.fit(X, y, optimize=len(y) >= 3)
             self._since_refit = 0
             return self.gp_
         self.gp_.fixed_noise = noise_var
-        if self._since_refit >= self.refit_every and len(self.y_) >= 3:
-            self.gp_.fit(self.X_, self.y_, optimize=True, n_restarts=0)
+        if self._since_refit >= self.refit_every and len(y) >= 3:
+            self.gp_.fit(X, y, optimize=True, n_restarts=0)
             self._since_refit = 0
         else:
-            self.gp_.set_data(self.X_, self.y_)
+            self.gp_.set_data(X, y)
         return self.gp_
 
+    def _max_var(self) -> float | None:
+        """The largest latent variance of d2 (m^2) a plan may have (None: no limit)."""
+        return self.max_sd**2 if self.max_sd > 0 else None
+
+    def score_points(self, X: np.ndarray, target: float) -> np.ndarray:
+        """What the planner maximises, at the points ``X`` (m, n_params): ``log J`` plus the constraints' log-probabilities (m,)."""
+        mu, var = self.gp_.predict(X)
+        score = np.asarray(log_objective_mu_var_and_grad(mu, var, target, self.b, self.kappa)[0], dtype=float)
+        if self.gp1_ is not None and self.first_bounce_margin > 0:
+            m1, v1 = self.gp1_.predict(X)
+            score += _log_interval(m1, np.sqrt(v1 + self.noise_std() ** 2),
+                                   self.first_bounce_min if self.first_bounce_min > 0 else None,
+                                   target - self.first_bounce_margin)
+        if self.gp2_ is not None and self.deadline > 0:
+            m2, v2 = self.gp2_.predict(X)
+            score += _log_interval(m2, np.sqrt(v2 + T2_NOISE_STD**2), None, self.deadline)
+        return score
+
+    def _start_points(self, target: float) -> np.ndarray:
+        """Where SQP starts: the ``n_seeds`` executed throws the model rates best for ``target``, best first."""
+        idx = np.flatnonzero(self.in_model_)
+        if not idx.size:
+            return self.best_for(target)[None, :]
+        score = self.score_points(self.X_[idx], target)
+        order = idx[np.argsort(-score, kind="stable")]
+        return self.X_[order[: max(1, min(int(self.n_seeds), int(self.n_starts)))]]
+
     def best_for(self, target: float) -> np.ndarray:
-        """The observed parameters whose d2 came closest to ``target`` (``theta_`` if none)."""
+        """The observed parameters whose d2 came closest to ``target`` (``theta_`` if none).
+
+        Among the throws that met the constraints (second bounce before the
+        deadline, first contact in front of the cup) if there are any.
+        """
         if not len(self.y_):
             return self.theta_
-        return self.X_[int(np.argmin(np.abs(self.y_ - target)))]
+        miss = np.abs(self.y_ - target)  # (n,)
+        ok = self.in_model_.copy()
+        if self.deadline > 0:
+            ok &= self.t2_ <= self.deadline  # NaN (undefined) compares False
+        if self.first_bounce_margin > 0:
+            ok &= self.y1_ < target - self.first_bounce_margin
+        if ok.any():
+            miss = np.where(ok, miss, np.inf)
+        return self.X_[int(np.argmin(miss))]
 
     # ----------------------------------------------------------------- ask/tell
     def _propose(self, cup_position: np.ndarray) -> np.ndarray:
         target = float(cup_position[1])
         if len(self.y_) == 0:  # nothing known yet: the initial guess
             return self.theta_[None, :]
-        if self._loaded_gp is None and not self.prior_ and 1 <= len(self.history_) < self.n_initial:
-            # an initial design around the first guess (no warm start): the model sees more than one family
-            return self.clip(self.history_[0].parameters
+        design = self._loaded_gp is None and not self.prior_ and 1 <= len(self.history_) < self.n_initial
+        if design or not self.in_model_.any():
+            # an initial design around the first guess (no warm start): the model sees more than one family;
+            # and while no throw has reached the table, the d2 model has no data: go on sampling
+            base = self.history_[0].parameters if self.history_ else self.theta_
+            return self.clip(base
                              + self.initial_std * self.rng_.standard_normal(self.n_params_))[None, :]
         for _ in range(self.max_replans + 1):
             gp = self._fit()
-            best = self.best_for(target)
+            log_factor = self._log_factor(target)
+            seeds = self._start_points(target)  # (k, n_params), best first
             std = math.sqrt(self.start_var)
-            starts = np.vstack([best, best + std * self.rng_.standard_normal((int(self.n_starts) - 1, self.n_params_))])
-            # the SQP box: the safe bounds, intersected with a trust region around theta_best
-            low = np.maximum(self.low_, best - self.trust_region)
-            high = np.minimum(self.high_, best + self.trust_region)
-            result = plan(gp, target, self.b, self.kappa, starts, (low, high),
-                          max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale,
-                          log_factor=self._first_bounce_factor(target))
+            n_perturbed = max(0, int(self.n_starts) - len(seeds))
+            groups = [np.vstack([seeds[0], seeds[0] + std * self.rng_.standard_normal((n_perturbed, self.n_params_))])]
+            groups += [s[None, :] for s in seeds[1:]]
+            candidates = []
+            for starts in groups:
+                # the SQP box: the safe bounds, intersected with a trust region around the start's data point
+                low = np.maximum(self.low_, starts[0] - self.trust_region)
+                high = np.minimum(self.high_, starts[0] + self.trust_region)
+                candidates += plan(gp, target, self.b, self.kappa, starts, (low, high),
+                                   max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale,
+                                   log_factor=log_factor, max_var=self._max_var()).candidates
+            result = best_candidate(candidates)
             self.last_plan_ = result
             if result.theta is not None:
                 theta = np.asarray(result.theta)
@@ -372,10 +552,9 @@ class OneStepPilco(BaseLearner):
             # the paper: too-distant solutions are not executed but enter the model with d2 = 0
             for cand in result.candidates:
                 self.discarded_.append(np.asarray(cand.theta))
-                self._add(np.asarray(cand.theta), 0.0, 0.0)
+                self._add(np.asarray(cand.theta), 0.0, 0.0, in_model=self.d2_data == "all")
         best = self.best_for(target)
         return self.clip(best + 0.01 * self.rng_.standard_normal(self.n_params_))[None, :]
 
     def _update(self, rollouts: list[Rollout]) -> None:
-        self._add(np.array([r.parameters for r in rollouts]), np.array([self._target(r) for r in rollouts]),
-                  np.array([first_contact(r) for r in rollouts]))
+        self._add_rollouts(rollouts)

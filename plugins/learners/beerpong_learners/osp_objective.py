@@ -61,6 +61,7 @@ __all__ = [
     "log_objective_mu_var_and_grad",
     "objective_and_grad",
     "plan",
+    "best_candidate",
 ]
 
 FloatOrArray = float | NDArray[np.float64]
@@ -201,6 +202,9 @@ class Candidate:
     score : float
         The objective SLSQP maximised (``log J`` with ``log_scale``, times
         or plus the ``log_factor``); candidates are ranked by it.
+    feasible : bool
+        Meets the ``max_var`` constraint (to 1 %); a plan prefers feasible
+        candidates, and without any takes the least uncertain.
     """
 
     theta: NDArray[np.float64]
@@ -212,6 +216,7 @@ class Candidate:
     success: bool
     message: str
     score: float = np.nan
+    feasible: bool = True
 
 
 @dataclass(frozen=True)
@@ -259,6 +264,7 @@ def plan(
     ftol: float = 1e-9,
     log_scale: bool = False,
     log_factor: "Callable[[NDArray[np.float64]], tuple[float, NDArray[np.float64]]] | None" = None,
+    max_var: float | None = None,
 ) -> PlanResult:
     """Maximise ``J(theta) = F + kappa^2 V[r]`` from several starts.
 
@@ -291,6 +297,13 @@ def plan(
         ``log J + log g``): a soft constraint, such as the probability that the
         first bounce lands in front of the cup.  Candidates are ranked by the
         objective actually optimised.
+    max_var : float, optional
+        Keep the model's latent variance at the solution at most this
+        (m^2): an SLSQP inequality constraint ``max_var - var(theta) >= 0``
+        with its analytic gradient.  The step then goes as far as the model
+        is confident, which adapts to its length-scales; the paper's distance
+        rule (``max_distance``) is the blunt version of this.  ``None``: no
+        such constraint.
 
     Returns
     -------
@@ -317,33 +330,50 @@ def plan(
         value, grad = score(theta)
         return -value, -grad
 
+    constraints = []
+    if max_var is not None:
+        def var_margin(theta: NDArray[np.float64]) -> float:
+            return float(max_var - gp.predict_with_grad(theta)[1])
+
+        def var_margin_grad(theta: NDArray[np.float64]) -> NDArray[np.float64]:
+            return -np.asarray(gp.predict_with_grad(theta)[3])
+
+        constraints.append({"type": "ineq", "fun": var_margin, "jac": var_margin_grad})
+
     candidates = []
     for start in np.clip(starts, low, high):
         result = minimize(negative_objective, start, jac=True, method="SLSQP",
-                          bounds=Bounds(low, high),
+                          bounds=Bounds(low, high), constraints=constraints,
                           options={"maxiter": max_iter, "ftol": ftol})
         theta = np.clip(result.x, low, high)
         candidates.append(_candidate(gp, theta, target, b, kappa, points, max_distance,
-                                     bool(result.success), str(result.message), score(theta)[0]))
+                                     bool(result.success), str(result.message), score(theta)[0], max_var))
     return _best(candidates)
 
 
 def _candidate(
     gp: ForwardModel, theta: NDArray[np.float64], target: float, b: float, kappa: float,
     points: NDArray[np.float64], max_distance: float | None, success: bool, message: str,
-    score: float = np.nan,
+    score: float = np.nan, max_var: float | None = None,
 ) -> Candidate:
     mu, var, _, _ = gp.predict_with_grad(theta)
     value = float(objective_mu_var_and_grad(mu, var, target, b, kappa)[0])
     distance = float(cdist(theta[None, :], points).min()) if len(points) else np.inf
     discarded = max_distance is not None and distance > max_distance
+    feasible = max_var is None or float(var) <= 1.01 * max_var
     return Candidate(theta, value, float(mu), float(var), distance, discarded, success, message,
-                     value if np.isnan(score) else score)
+                     value if np.isnan(score) else score, feasible)
+
+
+def best_candidate(candidates: list[Candidate]) -> PlanResult:
+    """The plan among ``candidates`` (e.g. of several :func:`plan` calls): feasible first, then by score."""
+    return _best(list(candidates))
 
 
 def _best(candidates: list[Candidate]) -> PlanResult:
     kept = [c for c in candidates if not c.discarded and np.isfinite(c.value)]
     if not kept:
         return PlanResult(None, np.nan, np.nan, np.nan, tuple(candidates))
-    best = max(kept, key=lambda c: c.score)
+    feasible = [c for c in kept if c.feasible]
+    best = max(feasible, key=lambda c: c.score) if feasible else min(kept, key=lambda c: c.var)
     return PlanResult(best.theta, best.value, best.mu, best.var, tuple(candidates))
