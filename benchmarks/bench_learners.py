@@ -37,11 +37,17 @@ def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) ->
     lr = cls(**settings.get(learner, {}))
     lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
 
-    first = {"k": None}
+    from metrics import entered_cup
+
+    first = {"k": None, "entry": None, "entries": 0}
 
     def on_rollout(k, r):
         if r.success and first["k"] is None:
             first["k"] = k + 1
+        if entered_cup(r):
+            first["entries"] += 1
+            if first["entry"] is None:
+                first["entry"] = k + 1
 
     t0 = time.perf_counter()
     # one update at a time, so the run stops at the first success
@@ -51,7 +57,7 @@ def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) ->
         res = run_learning(sim, lr, _Offset(scenario, done), n_updates=1, on_rollout=lambda k, r: on_rollout(k + done, r))
         done += len(res.rollouts)
     return {"learner": learner, "seed": seed, "cup": cup, "first_success": first["k"], "rollouts": done,
-            "seconds": round(time.perf_counter() - t0, 2)}
+            "first_entry": first["entry"], "entries": first["entries"], "seconds": round(time.perf_counter() - t0, 2)}
 
 
 class _Offset:
@@ -80,6 +86,10 @@ def summarise(rows: list[dict], budget: int) -> dict:
             "distribution": sorted(int(x) for x in ok),
             "median_all_runs_counting_failures_as_budget": float(np.median(
                 [r["first_success"] if r["first_success"] is not None else budget + 1 for r in mine])),
+            # the first throw into the cup's opening after one table bounce (it may bounce out: metrics.py)
+            "first_entry_distribution": sorted(r["first_entry"] for r in mine if r.get("first_entry") is not None),
+            "entries": int(sum(r.get("entries", 0) for r in mine)),
+            "successes": int(sum(r["first_success"] is not None for r in mine)),
         }
     return out
 

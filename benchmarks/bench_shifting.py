@@ -22,39 +22,47 @@ import sys
 import numpy as np
 
 
+def one_seed(seed: int, rollouts: int, every: int, warm_start: str | None) -> dict:
+    from beerpong_core.learning import run_learning
+    from beerpong_core.scenarios import ShiftingScenario
+    from beerpong_learners.osp import OneStepPilco
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+    from metrics import entered_cup
+
+    prior = []
+    if warm_start:
+        from beerpong_core.store import open_store
+
+        with open_store(warm_start) as store:
+            prior = store.rollouts()
+    sim = DrakeWamSimulator()
+    lr = OneStepPilco()
+    lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
+    if prior:
+        lr.warm_start(prior)
+    scenario = ShiftingScenario(cup_range=sim.cup_range, every=every, seed=seed)
+    res = run_learning(sim, lr, scenario, n_rollouts=rollouts)
+    return {"seed": seed, "reward": [r.reward for r in res.rollouts], "success": [bool(r.success) for r in res.rollouts],
+            "entered": [entered_cup(r) for r in res.rollouts], "cups": [scenario.cup_distance(k) for k in range(rollouts)]}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--rollouts", type=int, default=100)
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--warm-start", default=None, help="optional store to warm-start from")
+    ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    from beerpong_core.learning import run_learning
-    from beerpong_core.scenarios import ShiftingScenario
-    from beerpong_learners.osp import OneStepPilco
-    from beerpong_sim_drake.simulator import DrakeWamSimulator
+    import concurrent.futures as cf
 
-    prior = []
-    if args.warm_start:
-        from beerpong_core.store import open_store
-
-        with open_store(args.warm_start) as store:
-            prior = store.rollouts()
-    sim = DrakeWamSimulator()
-    runs = []
-    for seed in range(args.seeds):
-        lr = OneStepPilco()
-        lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
-        if prior:
-            lr.warm_start(prior)
-        scenario = ShiftingScenario(cup_range=sim.cup_range, every=args.every, seed=seed)
-        res = run_learning(sim, lr, scenario, n_rollouts=args.rollouts)
-        rewards = [r.reward for r in res.rollouts]
-        success = [bool(r.success) for r in res.rollouts]
-        runs.append({"seed": seed, "reward": rewards, "success": success,
-                     "cups": [scenario.cup_distance(k) for k in range(args.rollouts)]})
-        print(json.dumps({"seed": seed, "successes": int(sum(success))}), flush=True)
+    with cf.ProcessPoolExecutor(args.jobs) as pool:
+        futures = [pool.submit(one_seed, seed, args.rollouts, args.every, args.warm_start) for seed in range(args.seeds)]
+        runs = [f.result() for f in futures]
+    for run in runs:
+        print(json.dumps({"seed": run["seed"], "successes": int(sum(run["success"])),
+                          "entries": int(sum(run["entered"]))}), flush=True)
     n_blocks = args.rollouts // args.every
     half = n_blocks // 2
     summary = {}
@@ -64,6 +72,10 @@ def main() -> int:
         summary[name] = {"moves": len(firsts), "first_throw_success_rate": float(np.mean([s for s, _ in firsts])),
                          "first_throw_mean_reward": float(np.mean([r for _, r in firsts])),
                          "success_within_3_throws": float(np.mean(within3)),
+                         "first_throw_entered_rate": float(np.mean([run["entered"][b * args.every]
+                                                                    for run in runs for b in blocks])),
+                         "entered_rate_all_throws": float(np.mean([e for run in runs for b in blocks
+                                                                   for e in run["entered"][b * args.every:(b + 1) * args.every]])),
                          "success_rate_all_throws": float(np.mean([s for run in runs for b in blocks
                                                                    for s in run["success"][b * args.every:(b + 1) * args.every]]))}
     print(json.dumps(summary, indent=1))

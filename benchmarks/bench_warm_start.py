@@ -7,12 +7,16 @@ Usage::
 
 For each (cup, seed): OSP warm-started with every rollout of ``--data`` and
 OSP cold, both from the paper's initialisation with that seed, stopped at
-the first success or after ``--budget`` rollouts.
+the first success or after ``--budget`` rollouts (``--jobs`` runs at a
+time, each in its own process).  Also reported: the first throw into the
+cup's opening (``metrics.entered_cup``; the ball may bounce out again) and
+the time to the first rollout, which holds the warm-start model fits.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import json
 import os
 import platform
@@ -22,27 +26,41 @@ import time
 import numpy as np
 
 
-def run(cup: float, seed: int, budget: int, prior) -> dict:
+def run(cup: float, seed: int, budget: int, data: str | None) -> dict:
     from beerpong_core.learning import run_learning
     from beerpong_core.scenarios import StaticScenario
+    from beerpong_core.store import open_store
     from beerpong_learners.osp import OneStepPilco
     from beerpong_sim_drake.simulator import DrakeWamSimulator
+    from metrics import entered_cup
 
-    sim = DrakeWamSimulator()
+    prior = []
+    if data:
+        with open_store(data) as store:
+            prior = store.rollouts()
+    sim = DrakeWamSimulator().build()
     lr = OneStepPilco()
     lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
     if prior:
         lr.warm_start(prior)
     t0 = time.perf_counter()
-    first = None
-    done = 0
+    first = first_entry = None
+    first_ask = None
+    entries = done = 0
     scenario = StaticScenario(cup)
     while done < budget and first is None:
         res = run_learning(sim, lr, scenario, n_updates=1)
+        if first_ask is None:
+            first_ask = time.perf_counter() - t0  # the warm-start fits happen in the first ask
         done += len(res.rollouts)
-        if res.rollouts[-1].success:
+        r = res.rollouts[-1]
+        if entered_cup(r):
+            entries += 1
+            first_entry = first_entry or done
+        if r.success:
             first = done
-    return {"cup": cup, "seed": seed, "warm": bool(prior), "first_success": first, "rollouts": done,
+    return {"cup": cup, "seed": seed, "warm": bool(prior), "first_success": first, "first_entry": first_entry,
+            "entries": entries, "rollouts": done, "first_rollout_seconds": round(first_ask, 2),
             "seconds": round(time.perf_counter() - t0, 2)}
 
 
@@ -52,32 +70,41 @@ def main() -> int:
     ap.add_argument("--cups", type=float, nargs="+", default=[2.15, 2.5, 2.9, 3.25, 3.55])
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--budget", type=int, default=40)
+    ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     from beerpong_core.store import open_store
 
     with open_store(args.data) as store:
-        prior = store.rollouts()
+        n_prior = len(store.rollouts())
+    jobs = [(cup, seed, data) for cup in args.cups for seed in range(args.seeds) for data in (args.data, None)]
     rows = []
-    for cup in args.cups:
-        for seed in range(args.seeds):
-            for p in (prior, None):
-                row = run(cup, seed, args.budget, p)
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+    with cf.ProcessPoolExecutor(args.jobs) as pool:
+        futures = [pool.submit(run, cup, seed, args.budget, data) for cup, seed, data in jobs]
+        for fut in cf.as_completed(futures):
+            row = fut.result()
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    rows.sort(key=lambda r: (not r["warm"], r["cup"], r["seed"]))
     summary = {}
     for warm in (True, False):
         mine = [r for r in rows if r["warm"] == warm]
         ok = [r["first_success"] for r in mine if r["first_success"] is not None]
-        summary["warm" if warm else "cold"] = {"runs": len(mine), "succeeded": len(ok),
-                                               "median": float(np.median(ok)) if ok else None,
-                                               "distribution": sorted(ok)}
+        summary["warm" if warm else "cold"] = {
+            "runs": len(mine), "succeeded": len(ok), "median": float(np.median(ok)) if ok else None,
+            "distribution": sorted(ok), "within_5": int(sum(k <= 5 for k in ok)),
+            "median_all_runs_counting_failures_as_budget": float(np.median(
+                [r["first_success"] or args.budget + 1 for r in mine])),
+            "first_entry_distribution": sorted(r["first_entry"] for r in mine if r["first_entry"] is not None),
+            "entries": int(sum(r["entries"] for r in mine)),
+            "median_first_rollout_seconds": float(np.median([r["first_rollout_seconds"] for r in mine])),
+        }
     print(json.dumps(summary, indent=1))
     if args.out:
         os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
         with open(args.out, "w") as f:
             json.dump({"machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
-                       "args": vars(args), "n_prior": len(prior), "summary": summary, "runs": rows}, f, indent=1)
+                       "args": vars(args), "n_prior": n_prior, "summary": summary, "runs": rows}, f, indent=1)
     return 0
 
 

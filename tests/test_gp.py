@@ -343,6 +343,23 @@ def test_plan_discards_distant_solutions() -> None:
     assert near.theta is not None and not near.discarded
 
 
+def test_plan_keeps_the_model_confident_with_max_var() -> None:
+    """The latent variance at the plan respects max_var; without it the bonus goes where the model is unsure."""
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-0.3, 0.3, (12, 3))  # data in a small patch of the box
+    gp = GaussianProcess(n_restarts=1, random_state=0).fit(X, X @ [0.8, -0.5, 0.3])
+    starts = np.vstack([X[0], rng.uniform(-1.0, 1.0, (3, 3))])
+    free = plan(gp, 0.9, b=1e-3, kappa=1.0, starts=starts, bounds=(-1.0, 1.0))
+    max_var = 0.2 * free.var
+    bound = plan(gp, 0.9, b=1e-3, kappa=1.0, starts=starts, bounds=(-1.0, 1.0), max_var=max_var)
+    assert bound.theta is not None
+    assert bound.var <= 1.01 * max_var < free.var
+    assert all(c.feasible == (c.var <= 1.01 * max_var) for c in bound.candidates)
+    # the plan is the best-scored feasible candidate
+    chosen = next(c for c in bound.candidates if c.theta is bound.theta)
+    assert chosen.feasible and chosen.score == max(c.score for c in bound.candidates if c.feasible)
+
+
 # ----------------------------------------------------------------------
 # Serialisation
 # ----------------------------------------------------------------------

@@ -31,7 +31,7 @@ pytest.importorskip("beerpong_sim_drake")
 pytest.importorskip("beerpong_learners")
 
 from beerpong_learners.gp import GaussianProcess  # noqa: E402
-from beerpong_learners.osp import model_target  # noqa: E402
+from beerpong_learners.osp import OneStepPilco, in_forward_model, model_target  # noqa: E402
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -83,13 +83,16 @@ def test_the_saved_model_loads_with_every_rollout_and_the_fitted_hyperparameters
     gp = GaussianProcess.load(model)
     with open_store(power_store) as store:
         rollouts = store.rollouts()
+    osp = OneStepPilco()
+    settings = dict(target=osp.target, rim_height=osp.rim_height, late_bounce=osp.late_bounce)
+    rollouts = [r for r in rollouts if in_forward_model(r, osp.d2_data, **settings)]  # OSP's model data
     X = np.array([r.parameters for r in rollouts])
-    y = np.array([model_target(r) for r in rollouts])
-    np.testing.assert_array_equal(gp.X_, X)  # the saved model uses all 20, not only the 16 training rollouts
+    y = np.array([model_target(r, **settings) for r in rollouts])
+    np.testing.assert_array_equal(gp.X_, X)  # the saved model uses all of them, not only the training rollouts
     np.testing.assert_array_equal(gp.y_, y)
     assert gp.signal_variance_ == pytest.approx(report["signal_variance"], rel=1e-9)
     # length-scales are kept in original units, except where that leaves the bounds, which are in the
-    # GP's normalised units: re-normalised on all 20 rollouts, a length-scale at the upper bound stays there
+    # GP's normalised units: re-normalised on all of them, a length-scale at the upper bound stays there
     internal = np.exp(gp.log_params_[1:-1])
     at_bound = np.isclose(internal, gp.length_scale_bounds[1], rtol=1e-9)
     np.testing.assert_allclose(gp.length_scales_[~at_bound], np.array(report["length_scales"])[~at_bound], rtol=1e-9)

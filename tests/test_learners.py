@@ -110,8 +110,10 @@ class SmoothD2Simulator:
 
 
 #: OSP's settings on the toy: it has no table edge (its first bounce, at d2 / 2, comes down as near as
-#: 1 m, where the Drake scene's table begins), so the first bounce's lower bound is off.
-TOY_OSP = {"first_bounce_min": 0.0}
+#: 1 m, where the Drake scene's table begins), so the first bounce's lower bound is off; and its
+#: flights are not a scene's (a 0.3 s hop between the bounces that barely reaches a rim's height) while
+#: its success is defined by d2 itself, so OSP models the paper's d2.
+TOY_OSP = {"first_bounce_min": 0.0, "target": "d2"}
 
 
 @pytest.fixture(scope="module")
@@ -520,6 +522,44 @@ def test_interval_log_prob_matches_quadrature_and_finite_differences(low, high):
         fd = [(interval_log_prob(gp, theta + eps * e, 0.01, low, high)[0]
                - interval_log_prob(gp, theta - eps * e, 0.01, low, high)[0]) / (2 * eps) for e in np.eye(4)]
         np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
+
+
+def _lobbing_line_rollouts(sim, rng, n):
+    """LineSimulator throws, half of them lobs whose second bounce comes after 2 s (a varied deadline model)."""
+    out = []
+    for x in rng.normal(0.0, 0.3, (n, P)):
+        r = sim.simulate(x, sim.cup_position(2.8))
+        late = 1.6 + 0.5 * float(np.tanh(x[0] + x[1]))  # (s) when the second bounce comes
+        b1, b2 = r.bounces
+        out.append(r.replace(bounces=(b1, Bounce(late, b2.position, b2.body))))
+    return out
+
+
+def test_osp_deadline_factor_and_score_points_agree_with_the_planner():
+    from beerpong_core.testing import LineSimulator
+
+    from beerpong_learners.osp_objective import objective_and_grad
+
+    sim = LineSimulator()
+    learner = OneStepPilco(n_initial=1)
+    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    rng = np.random.default_rng(0)
+    learner.tell(_lobbing_line_rollouts(sim, rng, 14))
+    assert np.nanstd(learner.t2_) > 0.05  # the deadline model has something to learn
+    learner._fit()
+    deadline = learner._deadline_factor()
+    combined = learner._log_factor(2.8)
+    thetas = rng.normal(0.0, 0.3, (3, P))
+    for theta in thetas:
+        value, grad = deadline(theta)
+        assert value <= 0.0
+        eps = 1e-6
+        fd = np.array([(deadline(theta + eps * e)[0] - deadline(theta - eps * e)[0]) / (2 * eps) for e in np.eye(P)])
+        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
+    # the vectorised scores that pick the starts are the planner's objective, log J + sum of log P
+    expected = [objective_and_grad(learner.gp_, t, 2.8, learner.b, learner.kappa, log_scale=True)[0] + combined(t)[0]
+                for t in thetas]
+    np.testing.assert_allclose(learner.score_points(thetas, 2.8), expected, rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("first_bounce_min", [0.0, 1.2])

@@ -20,7 +20,7 @@ def _load_data(paths, allow_mixed: bool):
 
     from beerpong_core.store import open_store
 
-    from .osp import model_target
+    from .osp import OneStepPilco, in_forward_model, model_target
 
     rollouts, hashes = [], set()
     for path in paths:
@@ -33,11 +33,15 @@ def _load_data(paths, allow_mixed: bool):
     if len(hashes) > 1 and not allow_mixed:
         raise ConfigError(f"the files mix rollouts of {len(hashes)} simulator configurations ({', '.join(sorted(map(str, hashes)))})",
                           "fit on data of one configuration, or pass --allow-mixed-sim")
+    # the data OSP's forward model is fitted on, with OSP's default settings (docs/learners.md)
+    osp = OneStepPilco()
+    settings = dict(target=osp.target, rim_height=osp.rim_height, late_bounce=osp.late_bounce)
+    rollouts = [r for r in rollouts if in_forward_model(r, osp.d2_data, **settings)]
     if len(rollouts) < 3:
-        raise ConfigError(f"only {len(rollouts)} usable rollouts in {', '.join(paths)}",
-                          "a GP needs at least 3 rollouts with finite parameters")
+        raise ConfigError(f"only {len(rollouts)} usable rollouts in {', '.join(paths)} (finite parameters, "
+                          "first contact on the table)", "a GP needs at least 3 such rollouts")
     X = np.array([r.parameters for r in rollouts])  # (n, 15)
-    y = np.array([model_target(r) for r in rollouts])  # (n,)
+    y = np.array([model_target(r, **settings) for r in rollouts])  # (n,)
     return X, y
 
 

@@ -1,76 +1,100 @@
-"""One Step PILCO (the paper's sections 2.4 and 3.1.3).
+"""One Step PILCO (the paper's sections 2.4 and 3.1.3), with constraint models.
 
-A GP forward model ``theta -> d2`` (y of the second bounce), then the next
-parameters by SQP (scipy SLSQP) on the analytic expected saturating reward
-plus the exploration bonus, ``J = F(mu, var) + kappa^2 V[r]``
-(:mod:`beerpong_learners.osp_objective`), within the simulator's safe
-bounds, from ``n_starts`` starts around the best observed parameters.
+A GP forward model ``theta -> d2`` (where the ball comes down after its
+first bounce), then the next parameters by SQP (scipy SLSQP) on the analytic
+expected saturating reward plus the exploration bonus,
+``J = F(mu, var) + kappa^2 V[r]`` (:mod:`beerpong_learners.osp_objective`),
+times the probabilities that the throw meets the game's other conditions
+(constraint GPs, below), within the simulator's safe bounds.
 
 The model is independent of the target: every rollout, at any cup, from any
 learner (warm start), is a data point for every other cup.  The target is the
 cup's distance (``cup_position[1]``) given before each rollout; under the
 shifting scenario the new target is used from the first rollout after the move.
 
-**What d2 is for rollouts without a second bounce** (the model's data,
-:func:`model_target`):
+**What the forward model learns** (:func:`model_target`, :func:`in_forward_model`).
+With ``d2_data="table"`` (default) it is fitted only on throws whose first
+contact was the table, the throws for which "where it comes down next" is a
+continuous function of the parameters; every other outcome (no release, a
+throw short of the table or straight at the cup, ...) is left to the
+constraint models, which know it.  (``d2_data="all"``: every rollout, failures
+at ``d2 = 0``, the paper's choice for discarded plans: mixing a jump to 0 into
+the data gave the GP short length-scales and a large variance everywhere.)
+The value:
 
-* two or more bounces, the first on the table: the second bounce's y,
-  wherever it was (table, cup, floor): a real, continuous function of the
-  parameters;
-* first contact with the cup (a throw straight in, against the game's
-  rule; the paper's reward rates it ~1): ``d2 = 0``, like a failure, so the
-  model learns to avoid it instead of converging on it;
-* first contact with the floor (the ball flew past the table): where it came
-  down, which continues the d2 of long throws;
-* released, one table bounce, and the episode ended before the second (a
-  high lob): ``d2 = 0``, a failure.  (Where that flight would come down is
-  known exactly, but learning from it steers OSP to lobs whose second bounce
-  falls after the paper's 2 s: measured, it did);
-* ``target="rim"``: instead of the second bounce, the y where the flight
-  after the first bounce comes down through the cup's rim plane (exact, from
-  the same projectile flight).  The cup itself makes d2 jump (a throw a bit
-  short hits the front wall, one a bit long clears it), the rim crossing does
-  not, and a ball crossing the rim plane at the cup's centre is in the cup.
-  A flight that never rises to the rim plane keeps its d2;
-* no bounce at all, never released, invalid parameters, solver failure, or a planned solution
-  discarded as unsafe: ``d2 = 0`` (the paper's choice for discarded
-  solutions), the robot's own position, far from every cup (>= 2 m), so the
-  expected reward there is ~0 and OSP does not go back.
+* ``target="rim"`` (default): the y where the flight after the first bounce
+  comes down through the cup's rim plane (exact: the ball is a projectile
+  between two contacts, fixed by the first bounce and the next known point).
+  It does not depend on where the cup was: the second bounce does (a throw a
+  bit short hits the cup's front wall at the cup, the same throw with the cup
+  moved lands 1 m further on), so with data from other cups (warm start,
+  shifting cup) d2 would contradict itself and the rim crossing does not.
+  A ball crossing the rim plane at the cup's centre drops into the cup.
+* ``target="d2"``: the paper's y of the second bounce, wherever it was
+  (table, cup, floor).
+* A lob whose second bounce would come after the episode's end: the same
+  quantity from the same exact flight (``late_bounce="extrapolate"``), so
+  the model sees how far it was; the deadline model (below) keeps OSP from
+  converging on such throws.  ``late_bounce="zero"``: ``d2 = 0``.
+* First contact with the floor (flew past the table): where it came down
+  (with ``d2_data="all"``; not a table throw otherwise).
 
-**Noise schedule** (section 3.1.3): the GP noise std grows with the data,
+**The first bounce**: the paper's reward rates a throw straight into the
+cup ~1, the game not at all.  A second GP models the y of the first contact
+(0 without one) and the objective is multiplied by
+``P(first_bounce_min < y1 < t - first_bounce_margin)``: the first bounce at
+least ``first_bounce_margin`` (0.3 m) in front of the cup and beyond
+``first_bounce_min`` (1.0 m, where the Drake scene's table begins; 0 drops
+the lower side; ``first_bounce_margin = 0`` the whole factor: the paper's OSP).
+**The deadline**: the paper ends every episode after 2 s, and a ball that
+has not come down into the cup by then scores nothing.  In this scene the
+throws are lobs whose second bounce falls near 2 s (a known success at 3.6 m
+enters the cup at 2.0 s), so the deadline binds.  A third GP models the time
+the flight after the first bounce comes back down to the table's plane
+(:func:`second_bounce_time`, exact for lobs too; NaN, so not a data point,
+without a first bounce on the table), and the objective is multiplied by
+``P(t2 < deadline)`` (``deadline = 2.0`` s; 0 turns it off).
+All three factors are analytic in ``theta`` with analytic gradients
+(:func:`interval_log_prob`), and SLSQP maximises ``log J + sum log P``.
+
+**Confidence bound** (``max_sd``, 0.2 m): SQP keeps the forward model's
+latent std at the plan at most ``max_sd`` (an SLSQP inequality constraint
+with its analytic gradient).  Without it the exploration bonus sends each
+plan where the model knows least (latent std 0.5-1 m), and the outcome is
+as good as random; with it a plan goes as far as the model is sure, so the
+step adapts to the length-scales.  The paper's distance rule is the blunt
+form of this and stays as a safety net (``max_distance``).
+**Starts** (``n_seeds`` = 3): SQP starts from the ``n_seeds`` executed
+throws the model rates best for the current target (:meth:`score_points`:
+the same objective, constraints included), each with its own box of
+half-width ``trust_region`` (rad) within the safe bounds, plus ``n_starts -
+n_seeds`` starts at ``theta + N(0, start_var I)`` around the best (the
+paper's N(0, 0.035 I), read as a covariance).  The plan is the best
+candidate that meets the confidence bound (the least uncertain one if none
+does).  A solution farther than ``max_distance`` from every data point is
+discarded and, as in the paper, recorded (not executed): in the first-contact
+model at 0 and, with ``d2_data="all"``, in the forward model with ``d2 = 0``;
+if every start is discarded, planning is repeated (up to ``max_replans``),
+then the learner falls back to :meth:`best_for` plus a small perturbation.
+A planned point within ``min_step`` of a known one is nudged by ``N(0,
+min_step^2 I)``: the simulator is deterministic, so a repeat would teach the
+model nothing.
+
+**Noise schedule** (section 3.1.3): the forward and first-contact models'
+noise std grows with the data,
 ``noise_min + (noise_max - noise_min) min(1, n / noise_ramp)``: with one or
 two points a large noise would wash them out; with many it keeps the model
-from over-fitting the discontinuities (rim hits).
-**The first bounce** (our addition): d2 alone cannot tell a throw that
-bounces on the table and then drops into the cup from one that flies
-straight at the cup (the paper's reward rates both ~1, the game only the
-first).  A second GP models the y of the first contact, and the objective is
-multiplied by the probability that the first contact lands at least
-``first_bounce_margin`` (0.3 m) in front of the cup,
-``Phi((t - margin - mu1) / sd1)``, with its analytic gradient
-(``first_bounce_margin = 0`` turns it off: the paper's OSP).  With
-``first_bounce_min > 0`` the factor is ``P(first_bounce_min < y1 < t - margin)``
-(off by default: it did not help, see ``docs/learners.md``).
+from over-fitting the discontinuities (rim hits).  The deadline model's is
+fixed (``T2_NOISE_STD``).
 **Initial design** (``n_initial`` = 8; 1 is the paper's single start):
 the first ``n_initial`` rollouts of a cold start are the initial guess and
-perturbations of it, ``N(0, initial_std^2 I)``, before planning begins.
+perturbations of it, ``N(0, initial_std^2 I)``, before planning begins; the
+design goes on until at least one throw has come down on the table (until
+then the forward model has no data).
 **Hyperparameter refits** (the paper's future work): the signal variance and
-length-scales are re-fitted by maximum marginal likelihood (log-normal prior
-on the length-scales) every ``refit_every`` rollouts, warm-started from the
-previous values; between refits only the data change.
-**Starts and safety**: ``theta_best`` is the data point whose d2 is closest to
-the current target; starts are ``theta_best`` and ``theta_best + N(0,
-start_var I)`` (the paper's N(0, 0.035 I), read as a covariance).  SQP works
-in the simulator's safe bounds intersected with a box of half-width
-``trust_region`` (rad) around ``theta_best`` (our addition: without it the
-exploration bonus drives the solver to the far corners of the bounds, where
-the model knows nothing, and every solution is then discarded).  A solution
-farther than ``max_distance`` from every data point is discarded and, as in
-the paper, recorded in the model with ``d2 = 0`` (not executed); if every
-start is discarded, planning is repeated (up to ``max_replans``), then the
-learner falls back to ``theta_best`` plus a small perturbation.  A planned
-point within ``min_step`` of a known one is nudged by ``N(0, min_step^2 I)``:
-the simulator is deterministic, so a repeat would teach the model nothing.
+length-scales of all three GPs are re-fitted by maximum marginal likelihood
+(log-normal prior on the length-scales) every ``refit_every`` rollouts,
+warm-started from the previous values; between refits only the data change.
 """
 
 from __future__ import annotations
@@ -276,7 +300,7 @@ class OneStepPilco(BaseLearner):
                  max_distance: float = 1.0, noise_min: float = 0.005, noise_max: float = 0.03,
                  noise_ramp: int = 50, refit_every: int = 5, n_restarts: int = 2, max_replans: int = 3,
                  log_scale: bool = True, length_scale_prior: float = 0.5, trust_region: float = 0.25,
-                 min_step: float = 0.01, target: str = "d2", rim_height: float = 0.12,
+                 min_step: float = 0.01, target: str = "rim", rim_height: float = 0.12,
                  first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
                  first_bounce_min: float = 1.0, late_bounce: str = "extrapolate",
                  deadline: float = 2.0, d2_data: str = "table", max_sd: float = 0.2,
