@@ -4,6 +4,11 @@
 # (bp learn --plugin osp --warm-start datasets/run42.h5 --cup 3.1).  One run per cup, 50 rollouts
 # each (the single-start OSP of the paper: n_initial=1), seeds 42..47.  Deterministic: the same command gives the same rollouts (timestamps and host
 # aside).
+# The committed datasets/run42.h5 was recorded by this script at commit 398a5e9.  OSP has changed
+# since (docs/learners.md), so running it with today's learner records a different, equally real
+# dataset; to reproduce the committed file, run the script in a checkout of 398a5e9:
+#   git worktree add /tmp/bp-398a5e9 398a5e9 && cd /tmp/bp-398a5e9 && pip install -e . \
+#     -e plugins/sim_drake -e plugins/learners && datasets/make_run42.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rm -f datasets/run42.h5
