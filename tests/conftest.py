@@ -38,3 +38,24 @@ def subprocess_env():
     env.pop("PYTHONPATH", None)
     env["PYTHONDONTWRITEBYTECODE"] = "1"
     return env
+
+
+@pytest.fixture
+def not_stores(tmp_path):
+    """Files a user might pass where a rollout store belongs, each with what its error must say.
+
+    ``{name: (path, fragment)}``: a text file, an HDF5 file of someone else's, an empty file and a
+    path that does not exist (real files in ``tmp_path``, for the CLI's store-reading commands).
+    """
+    import h5py
+    import numpy as np
+
+    text = tmp_path / "notes.txt"
+    text.write_text("not a store\n")
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["data"] = np.arange(5)
+    empty = tmp_path / "empty.h5"
+    empty.write_bytes(b"")
+    return {"text": (text, "not an HDF5 file"), "foreign": (foreign, "not a beerpong rollout store"),
+            "empty": (empty, "empty"), "missing": (tmp_path / "missing.h5", "does not exist")}

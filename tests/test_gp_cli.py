@@ -15,7 +15,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -193,16 +192,8 @@ def test_gp_fit_on_two_rollouts_is_a_user_error(power_store, tmp_path):
     assert not (tmp_path / "p.png").exists()
 
 
-def test_gp_fit_on_files_that_are_not_stores(tmp_path):
-    text = tmp_path / "notes.txt"
-    text.write_text("hello\n")
-    foreign = tmp_path / "foreign.h5"
-    with h5py.File(foreign, "w") as f:
-        f["x"] = np.zeros(3)
-    empty = tmp_path / "empty.h5"
-    empty.write_bytes(b"")
-    for path, fragment in ((text, "not an HDF5 file"), (foreign, "not a beerpong rollout store"),
-                           (empty, "empty"), (tmp_path / "missing.h5", "does not exist")):
+def test_gp_fit_on_files_that_are_not_stores(tmp_path, not_stores):
+    for path, fragment in not_stores.values():
         assert_user_error(bp("gp", "fit", path), fragment)
         assert_user_error(bp("gp", "fit", path, "--out", tmp_path / "m.h5"), fragment)
     assert not (tmp_path / "m.h5").exists()

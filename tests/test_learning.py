@@ -365,18 +365,10 @@ def _mixed_store(path: Path) -> None:
             run.append(r, iteration=0, sample=j)
 
 
-def test_bad_warm_start_files(tmp_path):
-    text = tmp_path / "notes.txt"
-    text.write_text("not a store\n")
-    foreign = tmp_path / "foreign.h5"
-    with h5py.File(foreign, "w") as f:
-        f["data"] = np.arange(5)
-    cases = [
-        (text, ["notes.txt", "not an HDF5 file"]),
-        (foreign, ["foreign.h5", "not a beerpong rollout store"]),
-        (tmp_path / "missing.h5", ["missing.h5", "does not exist"]),
-        (tmp_path, ["is a directory"]),  # click.Path(dir_okay=False)
-    ]
+def test_bad_warm_start_files(tmp_path, not_stores):
+    cases = [(path, [path.name, fragment]) for path, fragment in not_stores.values()]
+    cases.append((tmp_path, ["is a directory"]))  # click.Path(dir_okay=False)
+    text = not_stores["text"][0]
     for path, fragments in cases:
         out = tmp_path / f"out-{path.name}.h5"
         assert_user_error(bp("learn", "--plugin", "osp", "--rollouts", "1", "--warm-start", path, "--out", out,
