@@ -547,7 +547,7 @@ def test_osp_deadline_factor_and_score_points_agree_with_the_planner():
     learner.tell(_lobbing_line_rollouts(sim, rng, 14))
     assert np.nanstd(learner.t2_) > 0.05  # the deadline model has something to learn
     learner._fit()
-    deadline = learner._deadline_factor()
+    deadline = learner._as_factor(learner._deadline_spec())
     combined = learner._log_factor(2.8)
     thetas = rng.normal(0.0, 0.3, (3, P))
     for theta in thetas:
@@ -572,7 +572,7 @@ def test_osp_first_bounce_factor_gradient_matches_finite_differences(first_bounc
     rng = np.random.default_rng(0)
     learner.tell([sim.simulate(x, sim.cup_position(2.8)) for x in rng.normal(0.0, 0.3, (12, P))])
     learner._fit()
-    factor = learner._first_bounce_factor(2.8)
+    factor = learner._as_factor(learner._first_bounce_spec(2.8))
     for _ in range(3):
         theta = rng.normal(0.0, 0.3, P)
         value, grad = factor(theta)

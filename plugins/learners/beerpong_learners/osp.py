@@ -226,6 +226,10 @@ def _log_phi(z: float) -> float:
     return -0.5 * z * z - 0.5 * math.log(2.0 * math.pi)
 
 
+#: ``log P`` reported where a two-sided interval's probability underflows (about log of the smallest double).
+_UNDERFLOW = -745.0
+
+
 def _log_interval(mu: np.ndarray, sd: np.ndarray, low: float | None, high: float | None) -> np.ndarray:
     """``log P(low < y < high)`` for ``y ~ N(mu, sd^2)``, elementwise (see :func:`interval_log_prob`)."""
     mu, sd = np.asarray(mu, dtype=float), np.asarray(sd, dtype=float)
@@ -238,8 +242,8 @@ def _log_interval(mu: np.ndarray, sd: np.ndarray, low: float | None, high: float
     z_lo, z_hi = (low - mu) / sd, (high - mu) / sd
     a = np.where(z_lo > 0, log_ndtr(-z_lo), log_ndtr(z_hi))
     b = np.where(z_lo > 0, log_ndtr(-z_hi), log_ndtr(z_lo))
-    gap = -np.expm1(b - a)
-    return np.where(gap > 0, a + np.log(np.where(gap > 0, gap, 1.0)), -745.0)
+    gap = -np.expm1(b - a)  # 1 - Phi(.)/Phi(.), accurate when they are close
+    return np.where(gap > 0, a + np.log(np.where(gap > 0, gap, 1.0)), _UNDERFLOW)
 
 
 def interval_log_prob(gp: GaussianProcess, theta: np.ndarray, noise_var: float,
@@ -248,7 +252,10 @@ def interval_log_prob(gp: GaussianProcess, theta: np.ndarray, noise_var: float,
 
     ``low`` or ``high`` None leaves that side open.  Computed in logs on the
     side where it does not cancel, so a constraint far from being met keeps a
-    slope instead of underflowing.
+    slope instead of underflowing.  The same value as :func:`_log_interval`
+    (which scores many points at once), in scalar ``math`` arithmetic: numpy's
+    ``log`` and ``expm1`` differ from ``math``'s in the last bit for some
+    inputs, and inside SLSQP such a bit changes the plans.
     """
     mu, var, dmu, dvar = gp.predict_with_grad(theta)
     s2 = float(var) + noise_var
@@ -275,7 +282,7 @@ def interval_log_prob(gp: GaussianProcess, theta: np.ndarray, noise_var: float,
     a, b = (log_ndtr(-z_lo), log_ndtr(-z_hi)) if z_lo > 0 else (log_ndtr(z_hi), log_ndtr(z_lo))
     gap = -math.expm1(float(b) - float(a))  # 1 - Phi(.)/Phi(.), accurate when they are close
     if not gap > 0:  # the interval's probability underflows: no usable slope
-        return -745.0, np.zeros_like(dmu)
+        return _UNDERFLOW, np.zeros_like(dmu)
     log_p = float(a) + math.log(gap)
     grad = math.exp(_log_phi(z_hi) - log_p) * dz_hi - math.exp(_log_phi(z_lo) - log_p) * dz_lo
     return log_p, grad
@@ -419,23 +426,32 @@ class OneStepPilco(BaseLearner):
                                length_scale_prior=(math.log(self.length_scale_prior), 1.0),
                                random_state=int(self.rng_.integers(2**31)))
 
+    def _fit_gp(self, gp: GaussianProcess | None, X: np.ndarray, y: np.ndarray, noise_var: float,
+                refit: bool, first: bool) -> GaussianProcess:
+        """Fit ``gp`` (a new one if None) on ``X`` (m, n_params), ``y`` (m,) with the fixed noise ``noise_var``.
+
+        The first fit, and a refit, optimise the hyperparameters (with
+        restarts the first time, from the previous values after), once there
+        are 3 points; otherwise only the data change.
+        """
+        if gp is None:
+            gp = self._new_gp(noise_var)
+        gp.fixed_noise = noise_var
+        if (first or refit) and len(y) >= 3:
+            gp.fit(X, y, optimize=True, n_restarts=None if first else 0)
+        elif gp.is_fitted and not first:
+            gp.set_data(X, y)
+        else:
+            gp.fit(X, y, optimize=False)
+        return gp
+
     def _fit_aux(self, gp: GaussianProcess | None, y: np.ndarray, noise_var: float,
                  refit: bool) -> GaussianProcess | None:
         """Fit a constraint model on the points where its target ``y`` (n,) is defined; None without any."""
         mask = np.isfinite(y)
         if not mask.any():
             return gp
-        X, y = self.X_[mask], y[mask]
-        if gp is None:
-            gp, refit = self._new_gp(noise_var), True
-        gp.fixed_noise = noise_var
-        if refit and len(y) >= 3:
-            gp.fit(X, y, optimize=True, n_restarts=0 if gp.is_fitted else None)
-        elif gp.is_fitted:
-            gp.set_data(X, y)
-        else:
-            gp.fit(X, y, optimize=False)
-        return gp
+        return self._fit_gp(gp, self.X_[mask], y[mask], noise_var, refit, first=gp is None)
 
     def _fit_constraints(self, refit: bool) -> None:
         """The first-contact and second-bounce-time models, on the same schedule as the forward model."""
@@ -444,24 +460,33 @@ class OneStepPilco(BaseLearner):
         if self.deadline > 0:
             self.gp2_ = self._fit_aux(self.gp2_, self.t2_, T2_NOISE_STD**2, refit)
 
-    def _first_bounce_factor(self, target: float):
-        """``theta -> (log P(first contact < target - margin), gradient)`` from the second GP, or None."""
+    def _first_bounce_spec(self, target: float):
+        """``(gp, noise_var, low, high)`` of the first-contact constraint at ``target``, or None when off."""
         if self.gp1_ is None or self.first_bounce_margin <= 0:
             return None
-        gp1, high, noise = self.gp1_, target - self.first_bounce_margin, self.noise_std() ** 2
         low = self.first_bounce_min if self.first_bounce_min > 0 else None
-        return lambda theta: interval_log_prob(gp1, theta, noise, low, high)
+        return self.gp1_, self.noise_std() ** 2, low, target - self.first_bounce_margin
 
-    def _deadline_factor(self):
-        """``theta -> (log P(second bounce before the deadline), gradient)`` from the third GP, or None."""
+    def _deadline_spec(self):
+        """``(gp, noise_var, low, high)`` of the deadline constraint, or None when off."""
         if self.gp2_ is None or self.deadline <= 0:
             return None
-        gp2, deadline = self.gp2_, self.deadline
-        return lambda theta: interval_log_prob(gp2, theta, T2_NOISE_STD**2, None, deadline)
+        return self.gp2_, T2_NOISE_STD**2, None, self.deadline
+
+    def _constraint_specs(self, target: float) -> list:
+        return [c for c in (self._first_bounce_spec(target), self._deadline_spec()) if c is not None]
+
+    @staticmethod
+    def _as_factor(spec):
+        """``theta -> (log P(constraint), gradient)`` for a spec, or None."""
+        if spec is None:
+            return None
+        gp, noise, low, high = spec
+        return lambda theta: interval_log_prob(gp, theta, noise, low, high)
 
     def _log_factor(self, target: float):
         """The product of the constraint probabilities, in logs, or None without constraints."""
-        factors = [f for f in (self._first_bounce_factor(target), self._deadline_factor()) if f is not None]
+        factors = [self._as_factor(spec) for spec in self._constraint_specs(target)]
         if not factors:
             return None
         if len(factors) == 1:
@@ -474,21 +499,13 @@ class OneStepPilco(BaseLearner):
         return combined
 
     def _fit(self) -> GaussianProcess:
-        self._fit_constraints(refit=self.gp_ is None or self._since_refit >= self.refit_every)
-        noise_var = self.noise_std() ** 2
+        first = self.gp_ is None
+        refit = first or self._since_refit >= self.refit_every
+        self._fit_constraints(refit)
         X, y = self.X_[self.in_model_], self.y_[self.in_model_]  # (m, n_params), (m,)
-        if self.gp_ is None:
-            self.gp_ = self._loaded_gp or self._new_gp(noise_var)
-            self.gp_.fixed_noise = noise_var
-            self.gp_.fit(X, y, optimize=len(y) >= 3)
+        self.gp_ = self._fit_gp(self.gp_ or self._loaded_gp, X, y, self.noise_std() ** 2, refit, first)
+        if first or (refit and len(y) >= 3):
             self._since_refit = 0
-            return self.gp_
-        self.gp_.fixed_noise = noise_var
-        if self._since_refit >= self.refit_every and len(y) >= 3:
-            self.gp_.fit(X, y, optimize=True, n_restarts=0)
-            self._since_refit = 0
-        else:
-            self.gp_.set_data(X, y)
         return self.gp_
 
     def _max_var(self) -> float | None:
@@ -499,14 +516,9 @@ class OneStepPilco(BaseLearner):
         """What the planner maximises, at the points ``X`` (m, n_params): ``log J`` plus the constraints' log-probabilities (m,)."""
         mu, var = self.gp_.predict(X)
         score = np.asarray(log_objective_mu_var_and_grad(mu, var, target, self.b, self.kappa)[0], dtype=float)
-        if self.gp1_ is not None and self.first_bounce_margin > 0:
-            m1, v1 = self.gp1_.predict(X)
-            score += _log_interval(m1, np.sqrt(v1 + self.noise_std() ** 2),
-                                   self.first_bounce_min if self.first_bounce_min > 0 else None,
-                                   target - self.first_bounce_margin)
-        if self.gp2_ is not None and self.deadline > 0:
-            m2, v2 = self.gp2_.predict(X)
-            score += _log_interval(m2, np.sqrt(v2 + T2_NOISE_STD**2), None, self.deadline)
+        for gp, noise, low, high in self._constraint_specs(target):
+            m, v = gp.predict(X)
+            score += _log_interval(m, np.sqrt(v + noise), low, high)
         return score
 
     def _start_points(self, target: float) -> np.ndarray:
