@@ -20,7 +20,7 @@ def _load_data(paths, allow_mixed: bool):
 
     from beerpong_core.store import open_store
 
-    from .osp import OneStepPilco, in_forward_model, model_target
+    from .osp import OneStepPilco
 
     rollouts, hashes = [], set()
     for path in paths:
@@ -35,13 +35,12 @@ def _load_data(paths, allow_mixed: bool):
                           "fit on data of one configuration, or pass --allow-mixed-sim")
     # the data OSP's forward model is fitted on, with OSP's default settings (docs/learners.md)
     osp = OneStepPilco()
-    settings = dict(target=osp.target, rim_height=osp.rim_height, late_bounce=osp.late_bounce)
-    rollouts = [r for r in rollouts if in_forward_model(r, osp.d2_data, **settings)]
+    rollouts = [r for r in rollouts if osp.in_model(r)]
     if len(rollouts) < 3:
         raise ConfigError(f"only {len(rollouts)} usable rollouts in {', '.join(paths)} (finite parameters, "
                           "first contact on the table)", "a GP needs at least 3 such rollouts")
     X = np.array([r.parameters for r in rollouts])  # (n, 15)
-    y = np.array([model_target(r, **settings) for r in rollouts])  # (n,)
+    y = np.array([osp.model_value(r) for r in rollouts])  # (n,)
     return X, y
 
 

@@ -386,10 +386,9 @@ class OneStepPilco(BaseLearner):
         self._since_refit += len(targets)
 
     def _add_rollouts(self, rollouts: Sequence[Rollout]) -> None:
-        self._add(np.array([r.parameters for r in rollouts]), np.array([self._target(r) for r in rollouts]),
+        self._add(np.array([r.parameters for r in rollouts]), np.array([self.model_value(r) for r in rollouts]),
                   np.array([first_contact(r) for r in rollouts]), np.array([second_bounce_time(r) for r in rollouts]),
-                  np.array([in_forward_model(r, self.d2_data, self.target, self.rim_height, self.late_bounce)
-                            for r in rollouts], dtype=bool))
+                  np.array([self.in_model(r) for r in rollouts], dtype=bool))
 
     def warm_start(self, rollouts: Sequence[Rollout]) -> None:
         super().warm_start(rollouts)
@@ -413,8 +412,13 @@ class OneStepPilco(BaseLearner):
         self._add(gp.X_, gp.y_)  # the first-contact model starts from the same targets
         self._loaded_gp = gp
 
-    def _target(self, r: Rollout) -> float:
+    def model_value(self, r: Rollout) -> float:
+        """What the forward model learns from ``r`` with this learner's settings (:func:`model_target`)."""
         return model_target(r, self.target, self.rim_height, self.late_bounce)
+
+    def in_model(self, r: Rollout) -> bool:
+        """Whether ``r`` is a data point of the forward model with this learner's settings (:func:`in_forward_model`)."""
+        return in_forward_model(r, self.d2_data, self.target, self.rim_height, self.late_bounce)
 
     def noise_std(self) -> float:
         frac = min(1.0, len(self.y_) / float(self.noise_ramp))
