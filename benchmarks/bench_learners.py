@@ -18,12 +18,11 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import json
-import os
-import platform
 import sys
 import time
 
 import numpy as np
+from report import machine, save
 
 
 def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) -> dict:
@@ -119,14 +118,10 @@ def main() -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
     summary = summarise(rows, args.budget)
-    machine = {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]}
-    result = {"machine": machine, "args": vars(args), "seconds": round(time.perf_counter() - t0, 1),
+    result = {"machine": machine(), "args": vars(args), "seconds": round(time.perf_counter() - t0, 1),
               "summary": summary, "runs": sorted(rows, key=lambda r: (r["learner"], r["cup"], r["seed"]))}
     print(json.dumps(summary, indent=1))
-    if args.out:
-        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
+    save(args.out, result)
     return 0
 
 

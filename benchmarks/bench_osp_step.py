@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
 
 import numpy as np
+from report import machine, save
 
 BUDGET_S = 0.5
 
@@ -61,7 +60,7 @@ def main() -> int:
         (refit if will_refit else data_only).append(time.perf_counter() - t0)
     every = refit + data_only
     result = {
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
+        "machine": machine(),
         "args": vars(args), "first_ask_s": round(first, 3),
         "median_step_s": round(statistics.median(every), 4),
         "median_refit_step_s": round(statistics.median(refit), 4) if refit else None,
@@ -70,10 +69,7 @@ def main() -> int:
         "within_budget": statistics.median(every) <= BUDGET_S,
     }
     print(json.dumps(result, indent=1))
-    if args.out:
-        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
+    save(args.out, result)
     return 0
 
 

@@ -15,11 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 
 import numpy as np
+from report import machine, save
 
 
 def one_seed(seed: int, rollouts: int, every: int, warm_start: str | None) -> dict:
@@ -79,11 +78,7 @@ def main() -> int:
                          "success_rate_all_throws": float(np.mean([s for run in runs for b in blocks
                                                                    for s in run["success"][b * args.every:(b + 1) * args.every]]))}
     print(json.dumps(summary, indent=1))
-    if args.out:
-        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump({"machine": {"platform": platform.platform(), "cpus": os.cpu_count()}, "args": vars(args),
-                       "summary": summary, "runs": runs}, f, indent=1)
+    save(args.out, {"machine": machine(), "args": vars(args), "summary": summary, "runs": runs})
     return 0
 
 

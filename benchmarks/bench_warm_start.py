@@ -18,12 +18,11 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import json
-import os
-import platform
 import sys
 import time
 
 import numpy as np
+from report import machine, save
 
 
 def run(cup: float, seed: int, budget: int, data: str | None) -> dict:
@@ -100,11 +99,7 @@ def main() -> int:
             "median_first_rollout_seconds": float(np.median([r["first_rollout_seconds"] for r in mine])),
         }
     print(json.dumps(summary, indent=1))
-    if args.out:
-        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump({"machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
-                       "args": vars(args), "n_prior": n_prior, "summary": summary, "runs": rows}, f, indent=1)
+    save(args.out, {"machine": machine(), "args": vars(args), "n_prior": n_prior, "summary": summary, "runs": rows})
     return 0
 
 
