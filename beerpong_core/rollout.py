@@ -34,7 +34,7 @@ STATUSES: Mapping[str, str] = {
 }
 
 #: Scene bodies a bounce can be on.
-BODIES = ("table", "cup_bottom", "cup_wall", "cup_rim", "floor", "other")
+BODIES = ("table", "cup_bottom", "cup_wall", "cup_rim", "floor", "other", "cup_liquid")
 
 
 def _frozen_array(value: Any, shape: tuple[int, ...] | None, dtype: Any = np.float64) -> np.ndarray:

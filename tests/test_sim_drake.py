@@ -265,8 +265,29 @@ def test_restitution_of_a_vertical_drop_on_the_table(drake_sim):
     vz, z = 2 * c[0] * ts[0] + c[1], np.polyval(c, ts[0])
     v_out = math.sqrt(vz**2 + 2 * G * (z - z_contact))  # speed when leaving the contact height
     e = v_out / v_ref
-    assert e == pytest.approx(cfg.table.restitution, abs=0.05), f"restitution {e:.3f}"
+    assert e == pytest.approx(cfg.table.restitution, abs=0.01), f"restitution {e:.3f}"
     assert np.ptp(ball.positions[:, :2], axis=0).max() < 1e-6  # a vertical drop stays vertical
+
+
+@pytest.mark.parametrize("surface", ["table", "floor", "cup", "liquid"])
+def test_every_surface_has_its_configured_restitution(drake_sim, empty_cup_sim, surface):
+    """A vertical impact at ``restitution_speed``: the rebound's apex gives the restitution."""
+    sim = empty_cup_sim if surface == "cup" else drake_sim
+    cfg = sim.sim_config
+    cup = sim.cup_position(CUP)
+    v_ref = cfg.restitution_speed
+    contact_z = {"table": cfg.table_top, "floor": 0.0, "cup": cup[2],
+                 "liquid": cup[2] + cfg.cup_liquid_depth}[surface] + cfg.ball_radius
+    xy = {"table": [1.0, 2.0], "floor": [cfg.table_size[0] / 2 + 0.5, 2.0]}.get(surface, cup[:2])
+    start = np.array([*xy, contact_z + 0.001])
+    ball = drop(sim, start, [0.0, 0.0, -math.sqrt(v_ref**2 - 2 * G * 0.001)], cup, 0.6)
+    b = ball.bounces[0]
+    assert b.body == {"cup": "cup_bottom", "liquid": "cup_liquid"}.get(surface, surface)
+    end = ball.bounces[1].time if len(ball.bounces) > 1 else np.inf
+    rise = ball.positions[(ball.times > b.time) & (ball.times < end), 2].max() - contact_z
+    e = math.sqrt(2 * G * max(rise, 0.0)) / v_ref
+    expected = getattr(cfg, surface).restitution
+    assert e == pytest.approx(expected, abs=0.01), f"{surface}: restitution {e:.3f}, configured {expected}"
 
 
 def test_drop_on_table_logs_a_table_bounce(drake_sim):
@@ -278,8 +299,16 @@ def test_drop_on_table_logs_a_table_bounce(drake_sim):
     assert not ball.in_cup
 
 
-def test_drop_into_the_cup_lands_on_the_cup_bottom(drake_sim):
-    sim = drake_sim
+@pytest.fixture(scope="module")
+def empty_cup_sim():
+    """The scene before the liquid: ``cup_liquid_depth = 0``."""
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    return DrakeWamSimulator(cup_liquid_depth=0.0)
+
+
+def test_drop_into_an_empty_cup_lands_on_the_cup_bottom(empty_cup_sim):
+    sim = empty_cup_sim
     cfg = sim.sim_config
     cup = sim.cup_position(CUP)
     ball = drop(sim, cup + [0.0, 0.0, 0.3], [0.0, 0.0, -1.0], cup, 1.0)
@@ -292,6 +321,60 @@ def test_drop_into_the_cup_lands_on_the_cup_bottom(drake_sim):
     assert {b.body for b in ball.bounces} <= {"cup_bottom", "cup_wall"}
     assert ball.in_cup
     assert ball.end_time < 1.0  # stops once the ball can no longer leave the cup
+
+
+def test_drop_into_the_filled_cup_lands_on_the_liquid(drake_sim):
+    sim = drake_sim
+    cfg = sim.sim_config
+    assert cfg.cup_liquid_depth > 0.0  # the default scene's cup holds liquid
+    cup = sim.cup_position(CUP)
+    surface = cfg.cup_liquid_depth + cfg.ball_radius  # ball centre height on the surface, above the cup base
+    ball = drop(sim, cup + [0.0, 0.0, 0.3], [0.0, 0.0, -1.0], cup, 1.0)
+    assert ball.bounces[0].body == "cup_liquid"
+    np.testing.assert_allclose(ball.bounces[0].position, cup + [0, 0, surface], atol=2e-3)
+    d = 0.3 - surface
+    assert ball.bounces[0].time == pytest.approx((-1.0 + math.sqrt(1.0 + 2 * G * d)) / G, abs=2e-3)
+    assert ball.in_cup and ball.end_time < 1.0
+
+
+@pytest.mark.parametrize("speed", [1.0, 4.0, 7.0])
+@pytest.mark.parametrize("sideways", [0.0, 2.0])
+def test_the_liquid_stops_the_ball(drake_sim, speed, sideways):
+    """A ball hitting the liquid at 1-7 m/s barely rebounds (< 4 mm: restitution < 0.07) and stays in the cup."""
+    sim = drake_sim
+    cfg = sim.sim_config
+    cup = sim.cup_position(CUP)
+    surface = cfg.cup_liquid_depth + cfg.ball_radius
+    ball = drop(sim, cup + [0.0, -0.01, surface + 0.002], [0.0, sideways, -speed], cup, 0.5)
+    assert ball.bounces[0].body == "cup_liquid"
+    assert {b.body for b in ball.bounces} <= {"cup_liquid", "cup_wall"}
+    after = ball.times >= ball.bounces[0].time
+    first_wall = next((b.time for b in ball.bounces if b.body == "cup_wall"), np.inf)
+    rebound = ball.positions[after & (ball.times < first_wall), 2] - cup[2] - surface
+    assert rebound.max() < 0.004, f"rebound {rebound.max() * 1000:.1f} mm"
+    assert ball.in_cup
+
+
+def test_the_same_impact_bounces_off_the_empty_cup_bottom(empty_cup_sim):
+    """What the liquid is for: at 4 m/s the empty cup's bottom (restitution 0.3) throws the ball back up.
+
+    (Before the dissipation came from the exact Hunt-Crossley law, contact.py, this
+    bottom's 0.3 was really 0.58 and the ball rose 0.27 m, out of the 12 cm cup.)"""
+    sim = empty_cup_sim
+    cfg = sim.sim_config
+    cup = sim.cup_position(CUP)
+    ball = drop(sim, cup + [0.0, 0.0, cfg.ball_radius + 0.002], [0.0, 0.0, -4.0], cup, 0.5)
+    assert ball.bounces[0].body == "cup_bottom"
+    rise = ball.positions[:, 2].max() - cup[2] - cfg.ball_radius
+    assert rise == pytest.approx((cfg.cup.restitution * 4.0) ** 2 / (2 * G), rel=0.3)
+
+
+@pytest.mark.parametrize("depth", [-0.01, 0.09])
+def test_liquid_that_does_not_fit_the_cup_is_a_config_error(depth):
+    from beerpong_sim_drake.config import DrakeSimConfig
+
+    with pytest.raises(ConfigError, match="cup_liquid_depth"):
+        DrakeSimConfig(cup_liquid_depth=depth)
 
 
 def test_drop_beside_the_table_lands_on_the_floor(drake_sim):
@@ -321,8 +404,8 @@ def test_reward_of_a_miss_follows_the_paper_formula(drake_sim, init_rollouts):
             (terms.dist2_bottom, terms.dist2_mid, terms.dist2_top), rel=1e-5)
         assert r.reward == pytest.approx(math.exp(-10 * r.delta))
         assert r.d2 == r.bounces[1].position[1]
-        # the episode ran past the reward window of the second bounce
-        assert r.end_time >= r.bounces[1].time + 0.004
+        # the episode ran past the reward window of the second bounce (or to its end)
+        assert r.end_time >= min(r.bounces[1].time + 0.004, sim.sim_config.episode_duration)
     # and throws with fewer than two bounces score 0 with NaN terms
     for r in init_rollouts.values():
         if r.n_bounces < 2:

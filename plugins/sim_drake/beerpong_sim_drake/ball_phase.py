@@ -3,10 +3,10 @@
 A *continuous* ``MultibodyPlant`` (``time_step = 0``) with ``SceneGraph``
 holds the ball (a free sphere), the table, the cup and the floor, with point
 contact and Hunt-Crossley dissipation, integrated by Drake's error-controlled
-RK3.  A continuous plant gives textbook Hunt-Crossley bounces,
-``e ~ 1 - 2/3 d v``, so the dissipation ``d = 1.5 (1 - e) / v_ref`` gives the
-configured restitution ``e`` at the impact speed ``v_ref`` (a discrete plant at
-a 1 ms step loses most of the bounce energy whatever the solver).
+RK3.  A continuous plant gives textbook Hunt-Crossley bounces, so the
+dissipation from ``contact.dissipation_for(e, v_ref)`` gives the configured
+restitution ``e`` at the impact speed ``v_ref`` (a discrete plant at a 1 ms
+step loses most of the bounce energy whatever the solver).
 
 The cup stands on a prismatic joint along ``y`` whose position is set per
 rollout, so one diagram serves every cup position; it has a mass of 1000 kg,
@@ -54,6 +54,7 @@ from beerpong_core.rollout import Bounce
 
 from .arm_phase import GRAVITY
 from .config import DrakeSimConfig, SurfaceConfig
+from .contact import dissipation_for
 
 __all__ = ["BallPhase", "BallResult"]
 
@@ -115,8 +116,7 @@ class BallPhase:
         geometry's stiffness; with equal stiffness the pair's dissipation is
         the mean of both.
         """
-        cfg = self.config
-        pair = 1.5 * (1.0 - surface.restitution) / cfg.restitution_speed
+        pair = dissipation_for(surface.restitution, self.config.restitution_speed)
         return max(0.0, 2.0 * pair - self._ball_dissipation)
 
     def _props(self, dissipation: float, friction: float) -> ProximityProperties:
@@ -130,7 +130,7 @@ class BallPhase:
         inertia = SpatialInertia(cfg.ball_mass, np.zeros(3), UnitInertia.HollowSphere(cfg.ball_radius))
         self.ball = plant.AddRigidBody("ball", inertia)
         # the ball's own dissipation: the table's pair value, so ball-table gets exactly the table's
-        self._ball_dissipation = 1.5 * (1.0 - cfg.table.restitution) / cfg.restitution_speed
+        self._ball_dissipation = dissipation_for(cfg.table.restitution, cfg.restitution_speed)
         gid = plant.RegisterCollisionGeometry(self.ball, RigidTransform(), Sphere(cfg.ball_radius), "ball",
                                               self._props(self._ball_dissipation, cfg.table.friction))
         plant.RegisterVisualGeometry(self.ball, RigidTransform(), Sphere(cfg.ball_radius), "ball_visual",
@@ -183,6 +183,26 @@ class BallPhase:
             gid = plant.RegisterCollisionGeometry(cup_body, pose, panel, f"cup_wall_{k}", props)
             plant.RegisterVisualGeometry(cup_body, pose, panel, f"cup_wall_visual_{k}", colour)
             self._geometry_body[gid] = "cup_wall"
+        if cfg.cup_liquid_depth > 0.0:
+            self._add_liquid(cup_body)
+
+    def _add_liquid(self, cup_body) -> None:
+        """The liquid: a cylinder filling the cup to ``cup_liquid_depth``, whose top is the surface.
+
+        A contact surface, not a fluid: a ball hitting it keeps a few per cent
+        of its normal speed (``config.liquid``) and its friction stops the
+        ball sliding.  See docs/scene.md ("Liquid") for why and what it leaves
+        out.
+        """
+        cfg, plant = self.config, self.plant
+        depth = cfg.cup_liquid_depth
+        radius = self.cup.radius_at(np.asarray(depth)).item()  # inner wall radius at the surface
+        pose = RigidTransform([0.0, 0.0, depth / 2])
+        shape = Cylinder(radius, depth)
+        props = self._props(self._dissipation(cfg.liquid), cfg.liquid.friction)
+        gid = plant.RegisterCollisionGeometry(cup_body, pose, shape, "cup_liquid", props)
+        plant.RegisterVisualGeometry(cup_body, pose, shape, "cup_liquid_visual", np.array([0.95, 0.75, 0.2, 0.8]))
+        self._geometry_body[gid] = "cup_liquid"
 
     # ------------------------------------------------------------------ zones
     def _in_zone(self, p: np.ndarray, cup_position: np.ndarray) -> np.ndarray:

@@ -20,8 +20,8 @@ class SurfaceConfig:
     """Contact material of one scene surface against the ball.
 
     ``restitution`` is the coefficient of restitution of a normal impact at
-    ``DrakeSimConfig.restitution_speed``; Hunt-Crossley dissipation makes
-    restitution fall slowly with impact speed (e ~ 1 - 2/3 d v).
+    ``DrakeSimConfig.restitution_speed``, exactly (``contact.py`` inverts the
+    Hunt-Crossley law); it falls with impact speed and rises at slower ones.
     """
 
     restitution: float
@@ -78,6 +78,9 @@ class DrakeSimConfig:
     cup_wall_thickness: float = 0.003  # m
     cup_bottom_thickness: float = 0.004  # m
     cup_segments: int = 16  # the cone wall is this many flat panels
+    # Liquid in the cup (a beer-pong cup holds beer): a flat surface this far above the inner bottom that
+    # stops the ball (see docs/scene.md, "Liquid").  0 = an empty cup.
+    cup_liquid_depth: float = 0.04  # m, a third of the cup
     cup_range: tuple[float, float] = (2.0, 3.7)  # m, cup distances (along y) the scene supports
     default_cup: float = 2.8  # m
 
@@ -87,6 +90,9 @@ class DrakeSimConfig:
     table: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.88, friction=0.25))
     cup: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.30, friction=0.4))
     floor: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.70, friction=0.5))
+    # the liquid's surface (used when cup_liquid_depth > 0): a ball hitting it at 4 m/s keeps 5 % of its
+    # normal speed, and friction 1 stands in for the liquid's drag on a sliding ball (docs/scene.md)
+    liquid: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.05, friction=1.0))
     stiction_tolerance: float = 0.1  # m/s, regularised Coulomb friction (0.01 costs 1.5x the time for the same bounce)
     integrator_accuracy: float = 1.0e-3
     max_step: float = 0.001  # s, the ball can move at most a few mm per step: no tunnelling through the 3 mm cup wall
@@ -102,6 +108,16 @@ class DrakeSimConfig:
                 "the ball would leave the holder at rest", "use a threshold above 9.81 m/s^2")
         if not self.release_acceleration > 0:
             raise ConfigError(f"release_acceleration must be positive, got {self.release_acceleration}")
+        room = self.cup_height - 2.0 * self.ball_radius
+        if not 0.0 <= self.cup_liquid_depth <= room:
+            raise ConfigError(f"cup_liquid_depth {self.cup_liquid_depth} m does not fit the cup",
+                              f"use 0 (an empty cup) up to {room:.3f} m (a floating ball must stay below the rim)")
+        for name in ("table", "cup", "floor", "liquid"):
+            surface = getattr(self, name)
+            if not 0.0 < surface.restitution <= 1.0 or not surface.friction >= 0.0:
+                raise ConfigError(f"{name}: restitution {surface.restitution} and friction {surface.friction} "
+                                  "are not a contact material",
+                                  "use a restitution in (0, 1] (Hunt-Crossley never reaches 0) and a friction >= 0")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -109,7 +125,7 @@ class DrakeSimConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "DrakeSimConfig":
         kwargs = dict(d)
-        for name in ("table", "cup", "floor"):
+        for name in ("table", "cup", "floor", "liquid"):
             if isinstance(kwargs.get(name), dict):
                 kwargs[name] = SurfaceConfig(**kwargs[name])
         for f in dataclasses.fields(cls):
