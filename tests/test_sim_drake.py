@@ -369,6 +369,19 @@ def test_the_same_impact_bounces_off_the_empty_cup_bottom(empty_cup_sim):
     assert rise == pytest.approx((cfg.cup.restitution * 4.0) ** 2 / (2 * G), rel=0.3)
 
 
+@pytest.mark.parametrize("height", [0.016, 0.025, 0.035])  # 0.016: resting on the table
+def test_the_liquid_stays_inside_the_cup_wall(drake_sim, height):
+    """A ball touching the cup from outside, low on its wall, touches the wall, never the liquid."""
+    sim = drake_sim
+    cfg = sim.sim_config
+    cup = sim.cup_position(CUP)
+    outer = sim.cup.radius_at(np.asarray(height)).item() + cfg.cup_wall_thickness
+    ball = cup + [0.0, -(outer + cfg.ball_radius - 0.0005), height]  # 0.5 mm into the wall's outer face
+    assert sim.ball._body_of_contact(ball, cup) == "cup_wall"
+    inside = cup + [0.0, 0.0, cfg.cup_liquid_depth + cfg.ball_radius - 0.0005]
+    assert sim.ball._body_of_contact(inside, cup) == "cup_liquid"
+
+
 @pytest.mark.parametrize("depth", [-0.01, 0.09])
 def test_liquid_that_does_not_fit_the_cup_is_a_config_error(depth):
     from beerpong_sim_drake.config import DrakeSimConfig

@@ -196,9 +196,10 @@ class BallPhase:
         """
         cfg, plant = self.config, self.plant
         depth = cfg.cup_liquid_depth
-        radius = self.cup.radius_at(np.asarray(depth)).item()  # inner wall radius at the surface
+        # the cup's bottom radius: a cylinder as wide as the wall at the surface would poke out through the
+        # cone's wall below it; the ring left at the surface (6 mm at 4 cm depth) is far narrower than the ball
         pose = RigidTransform([0.0, 0.0, depth / 2])
-        shape = Cylinder(radius, depth)
+        shape = Cylinder(cfg.cup_bottom_radius, depth)
         props = self._props(self._dissipation(cfg.liquid), cfg.liquid.friction)
         gid = plant.RegisterCollisionGeometry(cup_body, pose, shape, "cup_liquid", props)
         plant.RegisterVisualGeometry(cup_body, pose, shape, "cup_liquid_visual", np.array([0.95, 0.75, 0.2, 0.8]))

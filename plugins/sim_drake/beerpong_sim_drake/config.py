@@ -30,6 +30,11 @@ class SurfaceConfig:
 
 @dataclass(frozen=True)
 class DrakeSimConfig:
+    # Revision of the scene's code: raised whenever the physics changes without a field below changing
+    # (a geometry fix, a new contact law), so the stored configuration hash tells such scenes apart.
+    # 1: before 2026-12-14 (no field); 2: exact restitution, liquid in the cup.
+    scene_revision: int = 2
+
     # --- timing (the paper: 2 s episodes; SL ran at 2 ms, we control at 1 ms)
     episode_duration: float = 2.0  # s
     control_step: float = 0.001  # s, arm plant and controller step, DMP integration step
