@@ -112,6 +112,23 @@ def robust_cholesky(a: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]
     raise LinAlgError("matrix is not positive definite even with jitter")
 
 
+def _solve_lower(factor: NDArray[np.float64], b: NDArray[np.float64], transpose: bool = False) -> NDArray[np.float64]:
+    """``solve_triangular(factor, b, lower=True, trans=transpose, check_finite=False)``, bit for bit.
+
+    The same LAPACK call (``dtrtrs``, on the same memory layout) without the
+    wrapper's per-call checks, which cost more than the solve itself at the
+    sizes here: :meth:`GaussianProcess.predict_with_grad` runs thousands of
+    times in one plan.
+    """
+    if factor.flags.f_contiguous:
+        x, info = lapack.dtrtrs(factor, b, lower=1, trans=int(transpose))
+    else:
+        x, info = lapack.dtrtrs(factor.T, b, lower=0, trans=int(not transpose))
+    if info != 0:
+        raise LinAlgError(f"triangular solve failed (info {info})")
+    return x
+
+
 def _cholesky_inverse(factor: NDArray[np.float64]) -> NDArray[np.float64]:
     """Inverse of ``L @ L.T`` from its lower Cholesky factor ``L``."""
     inv, info = lapack.dpotri(factor, lower=1)  # lower triangle only
@@ -537,8 +554,8 @@ class GaussianProcess:
         diff = (x - self.x_mean_) / self.x_scale_ - self._Xn  # (n, d)
         k = signal * np.exp(-0.5 * (diff**2) @ inv_l2)  # (n,)
         dk = -(k[:, None] * diff) * inv_l2  # (n, d), d k / d x_normalised
-        v = solve_triangular(self.L_, k, lower=True, check_finite=False)  # (n,)
-        kinv_k = solve_triangular(self.L_, v, lower=True, trans="T", check_finite=False)
+        v = _solve_lower(self.L_, k)  # (n,)
+        kinv_k = _solve_lower(self.L_, v, transpose=True)
         var_int = signal - float(v @ v)
         dvar_int = -2.0 * (dk.T @ kinv_k)  # (d,)
         if var_int < 0.0:

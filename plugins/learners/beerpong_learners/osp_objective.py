@@ -311,6 +311,7 @@ def plan(
     """
     starts = np.atleast_2d(np.asarray(starts, dtype=float))  # (n_starts, d)
     d = starts.shape[1]
+    gp = _LastPointCache(gp)  # SLSQP asks the objective and the constraint at the same point
     low = np.broadcast_to(np.asarray(bounds[0], dtype=float), (d,))
     high = np.broadcast_to(np.asarray(bounds[1], dtype=float), (d,))
     points = np.asarray(gp.X_ if data is None else data, dtype=float).reshape(-1, d)
@@ -349,6 +350,27 @@ def plan(
         candidates.append(_candidate(gp, theta, target, b, kappa, points, max_distance,
                                      bool(result.success), str(result.message), score(theta)[0], max_var))
     return _best(candidates)
+
+
+class _LastPointCache:
+    """A forward model whose ``predict_with_grad`` remembers its last point and answer.
+
+    SLSQP evaluates the objective, the variance constraint and its gradient
+    at the same point; each needs the forward model's prediction there.  The
+    answer is the model's own (bit-identical), so plans do not change.
+    """
+
+    def __init__(self, model: ForwardModel) -> None:
+        self._model = model
+        self.X_ = model.X_
+        self._key: bytes | None = None
+        self._value = None
+
+    def predict_with_grad(self, x):
+        key = np.asarray(x, dtype=float).tobytes()
+        if key != self._key:
+            self._key, self._value = key, self._model.predict_with_grad(x)
+        return self._value
 
 
 def _candidate(
