@@ -5,7 +5,7 @@ it does not care how they were produced.
 
 How the formula applies to each case (the paper counts "bounces" without
 saying on what; we count every contact of the ball with a scene body after
-release: table, cup bottom, cup wall, cup rim, floor):
+release: table, cup bottom, cup wall, cup rim, the liquid in the cup, floor):
 
 * **No bounce, one bounce**: reward 0 (the paper: "if only one bounce
   occurred, the reward is set to 0"); ``delta`` and the distances are NaN.
@@ -14,9 +14,11 @@ release: table, cup bottom, cup wall, cup rim, floor):
   after the second bounce are searched for the nearest approach to the cup's
   bottom, middle and top centre points; ``delta = d_b^2 + 0.1 d_m^2 + 0.1
   d_t^2`` and ``reward = exp(-10 delta)``.
-* **A throw straight into the cup** bounces first on the cup bottom or inner
-  wall; the second bounce is then inside the cup too and the reward is high,
-  but it is not a *success* (the game needs exactly one table bounce first).
+* **A throw straight into the cup**: into an empty cup it bounces first on
+  the bottom or inner wall and the second bounce is inside the cup too, so
+  the reward is high; a throw that comes straight down on the liquid of a
+  filled cup stops there: one bounce, reward 0.  Neither is a
+  *success* (the game needs exactly one table bounce first).
 * **Second bounce on the cup rim or the outside wall**: the distances are
   those of the ball near the rim, so the reward is moderate (delta of the
   order of the cup's half-height squared); this is the discontinuity the
@@ -26,7 +28,7 @@ release: table, cup bottom, cup wall, cup rim, floor):
 
 Success (the game's rule): exactly one bounce on the table, then the cup:
 the first contact is the table, every later contact is with the cup (rim,
-wall or bottom: a ball may hit the rim and drop in), and the ball is inside
+wall, bottom or the liquid in it: a ball may hit the rim and drop in), and the ball is inside
 the cup when the episode ends.  A ball that comes back to the table or the
 floor after touching the cup is no success, even if it ends in the cup.
 """

@@ -1,11 +1,14 @@
 """Outcome measures the benchmarks report beside the game's success.
 
 ``entered_cup``: the ball came down into the cup's opening after exactly one
-table bounce, whether or not it stayed in.  With the scene's cup restitution
-(0.3, no liquid in the cup) a ping-pong ball that drops into the cup's centre
-often bounces out again; the game (and :func:`beerpong_core.reward.is_success`)
-counts only a ball that stays, so the benchmarks report both: how often a
-learner *aims* into the cup, and how often the ball stays.
+table bounce, whether or not it stayed in.  The game (and
+:func:`beerpong_core.reward.is_success`) counts only a ball that stays; in
+the scene before 2026-12-14 (an empty cup whose bottom really had a
+restitution of 0.58, docs/scene.md) most balls that came down into the cup
+bounced out again, so the benchmarks report both: how often a learner *aims*
+into the cup, and how often the ball stays.  With the filled cup the two
+counts nearly agree (a ball can still bounce out off the inner wall, and a
+success can come off the rim).
 """
 
 from __future__ import annotations

@@ -6,11 +6,10 @@ import pytest
 
 pytest.importorskip("pydrake")
 
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-from scipy.integrate import solve_ivp  # noqa: E402
-
-from beerpong_sim_drake.contact import dissipation_for, restitution_of  # noqa: E402
+from beerpong_sim_drake.contact import dissipation_for, restitution_of
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import solve_ivp
 
 
 def integrated_restitution(alpha: float) -> float:

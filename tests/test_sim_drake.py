@@ -330,7 +330,7 @@ def test_drop_into_the_filled_cup_lands_on_the_liquid(drake_sim):
     cup = sim.cup_position(CUP)
     surface = cfg.cup_liquid_depth + cfg.ball_radius  # ball centre height on the surface, above the cup base
     ball = drop(sim, cup + [0.0, 0.0, 0.3], [0.0, 0.0, -1.0], cup, 1.0)
-    assert ball.bounces[0].body == "cup_liquid"
+    assert [b.body for b in ball.bounces] == ["cup_liquid"]  # it stays where it landed: one bounce
     np.testing.assert_allclose(ball.bounces[0].position, cup + [0, 0, surface], atol=2e-3)
     d = 0.3 - surface
     assert ball.bounces[0].time == pytest.approx((-1.0 + math.sqrt(1.0 + 2 * G * d)) / G, abs=2e-3)

@@ -4,18 +4,21 @@ Drake's point contact pushes with ``f = k x (1 + d x')`` while that is
 positive (``x`` penetration, ``x'`` its rate, ``k`` stiffness, ``d``
 dissipation).  For a ball of mass ``m`` hitting at speed ``v`` the scaled
 motion ``X'' = -X (1 + alpha X')`` depends only on ``alpha = d v``, so the
-restitution is a function ``e(alpha)`` alone.  Integrating ``X X' = ...``
-over the approach (``X' = 1 -> 0``) and the rebound (``0 -> -e``) gives it in
-closed form::
+restitution is a function ``e(alpha)`` alone.  With ``V = X'``, the equation
+reads ``X dX = -V dV / (1 + alpha V)``; integrating it over the approach
+(``V: 1 -> 0``) and the rebound (``V: 0 -> -e``), both between ``X = 0`` and
+the deepest penetration, gives the closed form::
 
     g(alpha) = g(-alpha e),   g(u) = u - ln(1 + u),
 
-which this module solves with scipy's ``brentq``.  The first-order rule ``e ~ 1 - 2/3 alpha`` that
-the scene used before 2026-12-14 holds only for small ``alpha``: for the cup's
-0.3 at 4 m/s it gave ``alpha = 1.05``, whose true restitution is 0.58
-(``tests/test_sim_drake.py`` measures both).  Restitution rises at slower
-impacts (``alpha`` is proportional to ``v``) and reaches 0 only as ``alpha``
-grows without bound, so 0 is not a reachable value.
+which this module solves with scipy's ``brentq``.  The first-order rule
+``e ~ 1 - 2/3 alpha`` that the scene used before 2026-12-14 holds only for
+small ``alpha``: for the cup's 0.3 at 4 m/s it gave ``alpha = 1.05``, whose
+true restitution is 0.58 (``tests/test_contact.py`` checks the closed form
+against a direct integration; ``tests/test_sim_drake.py`` measures every
+surface's rebound in the simulator).  Restitution rises at slower impacts
+(``alpha`` is proportional to ``v``) and reaches 0 only as ``alpha`` grows
+without bound, so 0 is not a reachable value.
 
 Written here rather than taken from a library: Drake exposes the force law
 but not its inverse, and the closed form is three lines.
@@ -27,7 +30,7 @@ import math
 
 from scipy.optimize import brentq
 
-__all__ = ["restitution_of", "dissipation_for"]
+__all__ = ["dissipation_for", "restitution_of"]
 
 
 def _g(u: float) -> float:
