@@ -69,7 +69,10 @@ throws the model rates best for the current target (:meth:`score_points`:
 the same objective, constraints included), each with its own box of
 half-width ``trust_region`` (rad) within the safe bounds, plus ``n_starts -
 n_seeds`` starts at ``theta + N(0, start_var I)`` around the best (the
-paper's N(0, 0.035 I), read as a covariance).  The plan is the best
+paper's N(0, 0.035 I), read as a covariance), each SLSQP run at most
+``sqp_max_iter`` (30) iterations: a third of the starts ran to SciPy's
+limit of 100 and cost two thirds of the step's time, for plans that moved
+little after 30 (docs/performance.md, "OSP step").  The plan is the best
 candidate that meets the confidence bound (the least uncertain one if none
 does).  A solution farther than ``max_distance`` from every data point is
 discarded and, as in the paper, recorded (not executed): in the first-contact
@@ -300,7 +303,7 @@ class OneStepPilco(BaseLearner):
         "max_replans": int, "log_scale": bool, "length_scale_prior": float, "trust_region": float,
         "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
         "n_initial": int, "initial_std": float, "first_bounce_min": float, "late_bounce": str,
-        "deadline": float, "d2_data": str, "max_sd": float, "n_seeds": int,
+        "deadline": float, "d2_data": str, "max_sd": float, "n_seeds": int, "sqp_max_iter": int,
     }
 
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
@@ -311,7 +314,7 @@ class OneStepPilco(BaseLearner):
                  first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
                  first_bounce_min: float = 1.0, late_bounce: str = "extrapolate",
                  deadline: float = 2.0, d2_data: str = "table", max_sd: float = 0.2,
-                 n_seeds: int = 3) -> None:
+                 n_seeds: int = 3, sqp_max_iter: int = 30) -> None:
         self.b = b
         self.kappa = kappa
         self.n_starts = n_starts
@@ -338,6 +341,7 @@ class OneStepPilco(BaseLearner):
         self.d2_data = d2_data
         self.max_sd = max_sd
         self.n_seeds = n_seeds
+        self.sqp_max_iter = sqp_max_iter
         from beerpong_core.errors import ConfigError
 
         if target not in ("d2", "rim"):
@@ -356,7 +360,8 @@ class OneStepPilco(BaseLearner):
                               "use --set deadline=2.0 (0 turns the deadline constraint off)")
         self._check_positive(trust_region=trust_region, b=b, n_starts=n_starts, start_var=start_var, max_distance=max_distance,
                              noise_min=noise_min, noise_max=noise_max, noise_ramp=noise_ramp,
-                             refit_every=refit_every, length_scale_prior=length_scale_prior, n_seeds=n_seeds)
+                             refit_every=refit_every, length_scale_prior=length_scale_prior, n_seeds=n_seeds,
+                             sqp_max_iter=sqp_max_iter)
 
     batch_size = 1
 
@@ -579,7 +584,8 @@ class OneStepPilco(BaseLearner):
                 high = np.minimum(self.high_, starts[0] + self.trust_region)
                 candidates += plan(gp, target, self.b, self.kappa, starts, (low, high),
                                    max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale,
-                                   log_factor=log_factor, max_var=self._max_var()).candidates
+                                   log_factor=log_factor, max_var=self._max_var(),
+                                   max_iter=self.sqp_max_iter).candidates
             result = best_candidate(candidates)
             self.last_plan_ = result
             if result.theta is not None:
