@@ -293,6 +293,33 @@ def test_bad_hyperparameter_values(setting, fragment):
     assert not Path("x.h5").exists()
 
 
+def test_osp_sqp_iterations_must_be_positive():
+    assert_user_error(bp("learn", "--plugin", "osp", "--set", "sqp_max_iter=0", "--out", "x.h5"),
+                      "must be a positive number")
+    assert not Path("x.h5").exists()
+
+
+def test_osp_passes_its_sqp_iteration_limit_to_the_planner(monkeypatch):
+    from beerpong_core.testing import LineSimulator
+    from beerpong_learners import osp
+
+    seen = []
+    real_plan = osp.plan
+
+    def plan(*args, **kwargs):
+        seen.append(kwargs["max_iter"])
+        return real_plan(*args, **kwargs)
+
+    monkeypatch.setattr(osp, "plan", plan)
+    sim = LineSimulator()
+    learner = osp.OneStepPilco(n_initial=1, sqp_max_iter=7)
+    learner.setup(sim.n_params, sim.parameter_bounds(), np.zeros(sim.n_params), 0)
+    rng = np.random.default_rng(0)
+    learner.tell([sim.simulate(x, sim.cup_position(2.8)) for x in rng.normal(0.0, 0.3, (6, sim.n_params))])
+    learner.ask(sim.cup_position(2.8))
+    assert seen and set(seen) == {7}
+
+
 def test_bool_hyperparameter_of_osp_is_parsed():
     assert_user_error(bp("learn", "--plugin", "osp", "--set", "log_scale=maybe", "--out", "x.h5"),
                       "expected a value of type bool")
