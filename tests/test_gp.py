@@ -285,6 +285,43 @@ def test_set_data_keeps_physical_hyperparameters(fitted_gp: GaussianProcess) -> 
     assert gp.noise_variance_ == pytest.approx(before[2], rel=1e-12)
 
 
+@pytest.mark.parametrize("fortran", [True, False])
+def test_fast_triangular_solve_is_scipys_bit_for_bit(fortran: bool) -> None:
+    from scipy.linalg import solve_triangular
+
+    from beerpong_learners.gp import _solve_lower
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(60, 60))
+    factor, _ = robust_cholesky(a @ a.T + 60 * np.eye(60))
+    factor = np.asfortranarray(factor) if fortran else np.ascontiguousarray(factor)
+    b = rng.normal(size=60)
+    assert np.array_equal(_solve_lower(factor, b), solve_triangular(factor, b, lower=True, check_finite=False))
+    assert np.array_equal(_solve_lower(factor, b, transpose=True),
+                          solve_triangular(factor, b, lower=True, trans="T", check_finite=False))
+
+
+def test_plan_asks_the_model_once_per_point(fitted_gp: GaussianProcess) -> None:
+    from beerpong_learners.osp_objective import _LastPointCache
+
+    calls = []
+
+    class Counting:
+        X_ = fitted_gp.X_
+
+        def predict_with_grad(self, x):
+            calls.append(np.array(x))
+            return fitted_gp.predict_with_grad(x)
+
+    cached = _LastPointCache(Counting())
+    x = fitted_gp.X_[0] + 0.1
+    first = cached.predict_with_grad(x)
+    again = cached.predict_with_grad(x.copy())
+    assert len(calls) == 1 and again is first
+    other = cached.predict_with_grad(x + 0.01)
+    assert len(calls) == 2 and other[0] == fitted_gp.predict_with_grad(x + 0.01)[0]
+
+
 def test_warm_start_refit_is_not_worse(fitted_gp: GaussianProcess) -> None:
     gp = fitted_gp
     X, y = smooth_data(41, 3)

@@ -70,9 +70,9 @@ the same objective, constraints included), each with its own box of
 half-width ``trust_region`` (rad) within the safe bounds, plus ``n_starts -
 n_seeds`` starts at ``theta + N(0, start_var I)`` around the best (the
 paper's N(0, 0.035 I), read as a covariance), each SLSQP run at most
-``sqp_max_iter`` (30) iterations: a third of the starts ran to SciPy's
-limit of 100 and cost two thirds of the step's time, for plans that moved
-little after 30 (docs/performance.md, "OSP step").  The plan is the best
+``sqp_max_iter`` (30) iterations: with SciPy's 100, a third of the starts
+ran to the limit and a step took ~1 s; with 30 it takes 0.14 s and the
+benchmarks came out about the same (docs/learners.md, docs/performance.md).  The plan is the best
 candidate that meets the confidence bound (the least uncertain one if none
 does).  A solution farther than ``max_distance`` from every data point is
 discarded and, as in the paper, recorded (not executed): in the first-contact
