@@ -72,9 +72,9 @@ n_seeds`` starts at ``theta + N(0, start_var I)`` around the best (the
 paper's N(0, 0.035 I), read as a covariance), each SLSQP run at most
 ``sqp_max_iter`` (30) iterations: with SciPy's 100, a third of the starts
 ran to the limit and a step took ~1 s; with 30 it takes 0.14 s and the
-benchmarks came out about the same (docs/learners.md, docs/performance.md).  The plan is the best
-candidate that meets the confidence bound (the least uncertain one if none
-does).  A solution farther than ``max_distance`` from every data point is
+benchmarks came out about the same (docs/learners.md, docs/performance.md).
+The plan is the best candidate that meets the confidence bound (the least
+uncertain one if none does).  A solution farther than ``max_distance`` from every data point is
 discarded and, as in the paper, recorded (not executed): in the first-contact
 model at 0 and, with ``d2_data="all"``, in the forward model with ``d2 = 0``;
 if every start is discarded, planning is repeated (up to ``max_replans``),
