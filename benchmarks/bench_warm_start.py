@@ -25,7 +25,7 @@ import numpy as np
 from report import machine, save
 
 
-def run(cup: float, seed: int, budget: int, data: str | None) -> dict:
+def run(cup: float, seed: int, budget: int, data: str | None, settings: dict) -> dict:
     from beerpong_core.learning import run_learning
     from beerpong_core.scenarios import StaticScenario
     from beerpong_core.store import open_store
@@ -38,7 +38,7 @@ def run(cup: float, seed: int, budget: int, data: str | None) -> dict:
         with open_store(data) as store:
             prior = store.rollouts()
     sim = DrakeWamSimulator().build()
-    lr = OneStepPilco()
+    lr = OneStepPilco(**settings)
     lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
     if prior:
         lr.warm_start(prior)
@@ -70,16 +70,24 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--budget", type=int, default=40)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                    help="an OSP hyperparameter for every run, the value as JSON (e.g. --set local_points=0)")
+    ap.add_argument("--no-cold", action="store_true", help="only the warm-started runs")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    settings = {}
+    for item in args.settings:
+        key, _, value = item.partition("=")
+        settings[key] = json.loads(value)
     from beerpong_core.store import open_store
 
     with open_store(args.data) as store:
         n_prior = len(store.rollouts())
-    jobs = [(cup, seed, data) for cup in args.cups for seed in range(args.seeds) for data in (args.data, None)]
+    kinds = (args.data,) if args.no_cold else (args.data, None)
+    jobs = [(cup, seed, data) for cup in args.cups for seed in range(args.seeds) for data in kinds]
     rows = []
     with cf.ProcessPoolExecutor(args.jobs) as pool:
-        futures = [pool.submit(run, cup, seed, args.budget, data) for cup, seed, data in jobs]
+        futures = [pool.submit(run, cup, seed, args.budget, data, settings) for cup, seed, data in jobs]
         for fut in cf.as_completed(futures):
             row = fut.result()
             rows.append(row)
@@ -88,6 +96,8 @@ def main() -> int:
     summary = {}
     for warm in (True, False):
         mine = [r for r in rows if r["warm"] == warm]
+        if not mine:
+            continue
         ok = [r["first_success"] for r in mine if r["first_success"] is not None]
         summary["warm" if warm else "cold"] = {
             "runs": len(mine), "succeeded": len(ok), "median": float(np.median(ok)) if ok else None,

@@ -303,7 +303,6 @@ class GaussianProcess:
         optimize: bool = True,
         init_params: ArrayLike | None = None,
         n_restarts: int | None = None,
-        start_from: GaussianProcess | None = None,
     ) -> GaussianProcess:
         """Set the training data and (optionally) fit the hyperparameters.
 
@@ -322,27 +321,19 @@ class GaussianProcess:
         n_restarts : int, optional
             Overrides ``self.n_restarts`` for this call (e.g. 0 for a cheap
             warm-started refit).
-        start_from : GaussianProcess, optional
-            Another fitted GP (same ``d``) whose hyperparameters, in original
-            units, are the start point instead of this one's previous ones:
-            e.g. a model fitted on a subset of the data starts where the model
-            of all the data ended.  Ignored if ``init_params`` is given.
 
         Returns
         -------
         self
         """
         X, y = self._validate_data(X, y)
-        source = self if start_from is None else start_from
-        previous = source._physical_log_params_or_none(X.shape[1])
-        if start_from is not None and previous is None:
-            raise ValueError(f"start_from must be a GP fitted with {X.shape[1]} features")
+        previous = self._physical_log_params_or_none(X.shape[1])
         self._set_training_data(X, y)
         if init_params is not None:
             start = np.asarray(init_params, dtype=float).copy()
             if start.shape != (X.shape[1] + 2,):
                 raise ValueError(f"init_params must have shape ({X.shape[1] + 2},)")
-        elif previous is not None and (self.warm_start or start_from is not None):
+        elif previous is not None and self.warm_start:
             start = previous - self._norm.log_offsets()
         else:
             start = self.default_log_params()

@@ -304,7 +304,6 @@ class OneStepPilco(BaseLearner):
         "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
         "n_initial": int, "initial_std": float, "first_bounce_min": float, "late_bounce": str,
         "deadline": float, "d2_data": str, "max_sd": float, "n_seeds": int, "sqp_max_iter": int,
-        "local_points": int,
     }
 
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
@@ -315,7 +314,7 @@ class OneStepPilco(BaseLearner):
                  first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
                  first_bounce_min: float = 1.0, late_bounce: str = "extrapolate",
                  deadline: float = 2.0, d2_data: str = "table", max_sd: float = 0.2,
-                 n_seeds: int = 3, sqp_max_iter: int = 30, local_points: int = 60) -> None:
+                 n_seeds: int = 3, sqp_max_iter: int = 30) -> None:
         self.b = b
         self.kappa = kappa
         self.n_starts = n_starts
@@ -343,7 +342,6 @@ class OneStepPilco(BaseLearner):
         self.max_sd = max_sd
         self.n_seeds = n_seeds
         self.sqp_max_iter = sqp_max_iter
-        self.local_points = local_points
         from beerpong_core.errors import ConfigError
 
         if target not in ("d2", "rim"):
@@ -357,10 +355,6 @@ class OneStepPilco(BaseLearner):
         if not (math.isfinite(max_sd) and max_sd >= 0):
             raise ConfigError(f"osp: max_sd must be a std in metres >= 0, got {max_sd!r}",
                               "use --set max_sd=0.2 (0 lets plans go wherever the model is unsure)")
-        if isinstance(local_points, bool) or not isinstance(local_points, int) or not (
-                local_points == 0 or local_points >= 3):
-            raise ConfigError(f"osp: local_points must be 0 (one global model) or a number of points >= 3, "
-                              f"got {local_points!r}", "use --set local_points=60 or local_points=0")
         if not (math.isfinite(deadline) and deadline >= 0):
             raise ConfigError(f"osp: deadline must be a time in seconds >= 0, got {deadline!r}",
                               "use --set deadline=2.0 (0 turns the deadline constraint off)")
@@ -384,7 +378,6 @@ class OneStepPilco(BaseLearner):
         self.gp_: GaussianProcess | None = None
         self._since_refit = 0
         self.last_plan_ = None
-        self.local_gp_: GaussianProcess | None = None  # the best start's local forward model at the last plan
         self._loaded_gp: GaussianProcess | None = None
 
     def _add(self, thetas: np.ndarray, targets: np.ndarray, first: np.ndarray | float | None = None,
@@ -524,23 +517,6 @@ class OneStepPilco(BaseLearner):
             self._since_refit = 0
         return self.gp_
 
-    def local_model(self, gp: GaussianProcess, center: np.ndarray) -> GaussianProcess:
-        """The forward model SQP uses around ``center`` (n_params,): ``gp`` itself, or a local GP.
-
-        With more than ``local_points`` forward-model points, a GP on the
-        ``local_points`` of them nearest to ``center`` (Euclidean, in
-        parameter space), its hyperparameters re-fitted by maximum marginal
-        likelihood from ``gp``'s (same noise, same prior), so the
-        length-scales are those of the throw family SQP works in.
-        """
-        idx = np.flatnonzero(self.in_model_)
-        if self.local_points <= 0 or idx.size <= self.local_points:
-            return gp
-        dist = np.linalg.norm(self.X_[idx] - center, axis=1)  # (m,)
-        near = idx[np.argsort(dist, kind="stable")[: self.local_points]]
-        local = GaussianProcess(**gp.get_params())
-        return local.fit(self.X_[near], self.y_[near], optimize=True, n_restarts=0, start_from=gp)
-
     def _max_var(self) -> float | None:
         """The largest latent variance of d2 (m^2) a plan may have (None: no limit)."""
         return self.max_sd**2 if self.max_sd > 0 else None
@@ -602,15 +578,11 @@ class OneStepPilco(BaseLearner):
             groups = [np.vstack([seeds[0], seeds[0] + std * self.rng_.standard_normal((n_perturbed, self.n_params_))])]
             groups += [s[None, :] for s in seeds[1:]]
             candidates = []
-            self.local_gp_ = None
             for starts in groups:
-                model = self.local_model(gp, starts[0])
-                if model is not gp and self.local_gp_ is None:
-                    self.local_gp_ = model
                 # the SQP box: the safe bounds, intersected with a trust region around the start's data point
                 low = np.maximum(self.low_, starts[0] - self.trust_region)
                 high = np.minimum(self.high_, starts[0] + self.trust_region)
-                candidates += plan(model, target, self.b, self.kappa, starts, (low, high),
+                candidates += plan(gp, target, self.b, self.kappa, starts, (low, high),
                                    max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale,
                                    log_factor=log_factor, max_var=self._max_var(),
                                    max_iter=self.sqp_max_iter).candidates
