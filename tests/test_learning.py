@@ -320,6 +320,36 @@ def test_osp_passes_its_sqp_iteration_limit_to_the_planner(monkeypatch):
     assert seen and set(seen) == {7}
 
 
+def test_osp_fits_and_plans_on_one_blas_thread(monkeypatch):
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from beerpong_core.testing import LineSimulator
+    from beerpong_learners import osp
+
+    def blas_threads():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    seen = []
+    real_plan = osp.plan
+
+    def plan(*args, **kwargs):
+        seen.append(blas_threads())
+        return real_plan(*args, **kwargs)
+
+    monkeypatch.setattr(osp, "plan", plan)
+    sim = LineSimulator()
+    learner = osp.OneStepPilco(n_initial=1)
+    learner.setup(sim.n_params, sim.parameter_bounds(), np.zeros(sim.n_params), 0)
+    rng = np.random.default_rng(0)
+    learner.tell([sim.simulate(x, sim.cup_position(2.8)) for x in rng.normal(0.0, 0.3, (6, sim.n_params))])
+    with threadpool_limits(limits=2, user_api="blas"):  # as on the 2-core machine (if this one has 2)
+        before = blas_threads()
+        learner.ask(sim.cup_position(2.8))
+        after = blas_threads()
+    assert seen and all(s == {1} for s in seen)
+    assert after == before  # the limit holds only while OSP plans
+
+
 def test_bool_hyperparameter_of_osp_is_parsed():
     assert_user_error(bp("learn", "--plugin", "osp", "--set", "log_scale=maybe", "--out", "x.h5"),
                       "expected a value of type bool")

@@ -62,6 +62,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import LinAlgError, cho_solve, lapack, solve_triangular
 from scipy.optimize import minimize
 from scipy.spatial.distance import cdist
+from threadpoolctl import threadpool_limits
 
 __all__ = ["GaussianProcess", "robust_cholesky", "FORMAT_NAME", "FORMAT_VERSION"]
 
@@ -73,6 +74,20 @@ _LOG_2PI = float(np.log(2.0 * np.pi))
 
 Prior = tuple[float, float] | None
 Bounds = tuple[float, float]
+
+
+def single_blas_thread() -> threadpool_limits:
+    """A context in which BLAS and LAPACK (numpy's and scipy's) use one thread.
+
+    The GP's matrices are small (a few hundred points): a threaded Cholesky
+    of 300 x 300 saves nothing, and its threads wait on each other whenever
+    the core is busy.  Measured on the 2-core machine of docs/performance.md,
+    idle: OSP's first proposal after the warm start from ``run42.h5`` (three
+    GP fits on 300 points) took 11.4 and 12.9 s with OpenBLAS's default two
+    threads, 5.1-5.6 s (six runs) with one.  threadpoolctl limits every loaded BLAS
+    for the duration of the ``with`` block only.
+    """
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def robust_cholesky(a: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
@@ -340,7 +355,8 @@ class GaussianProcess:
         start = self._admissible(start)
         if optimize:
             restarts = self.n_restarts if n_restarts is None else n_restarts
-            start = self._optimize(start, restarts)
+            with single_blas_thread():
+                start = self._optimize(start, restarts)
         self._factorize(start)
         return self
 

@@ -111,7 +111,7 @@ from scipy.special import log_ndtr
 from beerpong_core.rollout import Rollout
 
 from .base import BaseLearner
-from .gp import GaussianProcess
+from .gp import GaussianProcess, single_blas_thread
 from .osp_objective import best_candidate, log_objective_mu_var_and_grad, plan
 
 __all__ = ["OneStepPilco", "model_target"]
@@ -559,6 +559,10 @@ class OneStepPilco(BaseLearner):
 
     # ----------------------------------------------------------------- ask/tell
     def _propose(self, cup_position: np.ndarray) -> np.ndarray:
+        with single_blas_thread():  # small matrices: one BLAS thread is faster (gp.single_blas_thread)
+            return self._plan_next(cup_position)
+
+    def _plan_next(self, cup_position: np.ndarray) -> np.ndarray:
         target = float(cup_position[1])
         if len(self.y_) == 0:  # nothing known yet: the initial guess
             return self.theta_[None, :]
