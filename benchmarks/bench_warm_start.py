@@ -71,7 +71,7 @@ def main() -> int:
     ap.add_argument("--budget", type=int, default=40)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                    help="an OSP hyperparameter for every run, the value as JSON (e.g. --set local_points=0)")
+                    help="an OSP hyperparameter for every run, the value as JSON (e.g. --set kappa=2.0)")
     ap.add_argument("--no-cold", action="store_true", help="only the warm-started runs")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()

@@ -453,3 +453,19 @@ def test_predictive_variance_is_between_zero_and_signal(problem) -> None:
     assert np.all(var <= gp.signal_variance_ * (1.0 + 1e-12))
     _, var_one, _, _ = gp.predict_with_grad(Xq[0])
     assert 0.0 <= var_one <= gp.signal_variance_ * (1.0 + 1e-12)
+
+
+def test_hyperparameter_fit_runs_on_one_blas_thread(monkeypatch) -> None:
+    from threadpoolctl import threadpool_info
+
+    seen = []
+    real_lml = GaussianProcess._lml
+
+    def lml(self, *args, **kwargs):
+        seen.append({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+        return real_lml(self, *args, **kwargs)
+
+    monkeypatch.setattr(GaussianProcess, "_lml", lml)
+    X, y = smooth_data(30, 3, seed=13)
+    GaussianProcess(n_restarts=0).fit(X, y)
+    assert seen and all(s == {1} for s in seen)
