@@ -96,8 +96,13 @@ design goes on until at least one throw has come down on the table (until
 then the forward model has no data).
 **Hyperparameter refits** (the paper's future work): the signal variance and
 length-scales of all three GPs are re-fitted by maximum marginal likelihood
-(log-normal prior on the length-scales) every ``refit_every`` rollouts,
-warm-started from the previous values; between refits only the data change.
+(log-normal prior on the length-scales: median ``length_scale_prior`` = 2
+standard deviations of the data along each parameter, log-std 1) every
+``refit_every`` rollouts, warm-started from the previous values; between
+refits only the data change.  The prior's median was 0.5 until 2026-12-14;
+2.0 reached the first success within 20 rollouts in 14 of 30 cold benchmark
+runs instead of 9, and in 16 of 40 instead of 9 at four other cups
+(docs/learners.md).
 """
 
 from __future__ import annotations
@@ -309,7 +314,7 @@ class OneStepPilco(BaseLearner):
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
                  max_distance: float = 1.0, noise_min: float = 0.005, noise_max: float = 0.03,
                  noise_ramp: int = 50, refit_every: int = 5, n_restarts: int = 2, max_replans: int = 3,
-                 log_scale: bool = True, length_scale_prior: float = 0.5, trust_region: float = 0.25,
+                 log_scale: bool = True, length_scale_prior: float = 2.0, trust_region: float = 0.25,
                  min_step: float = 0.01, target: str = "rim", rim_height: float = 0.12,
                  first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
                  first_bounce_min: float = 1.0, late_bounce: str = "extrapolate",
