@@ -103,11 +103,16 @@ def main() -> int:
     ap.add_argument("--set", dest="settings", action="append", default=[], metavar="LEARNER.KEY=VALUE")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    settings: dict = {}
+    from beerpong_core.learning import parse_settings
+    from beerpong_core.plugins import get_registry, resolve
+
+    by_learner: dict = {}
     for item in args.settings:
-        lk, _, value = item.partition("=")
-        learner, _, key = lk.partition(".")
-        settings.setdefault(learner, {})[key] = json.loads(value)
+        learner, _, assignment = item.partition(".")
+        by_learner.setdefault(learner, []).append(assignment)
+    settings = {learner: parse_settings(items, resolve(get_registry().get("learners", learner).factory).hyperparameters,
+                                        learner)
+                for learner, items in by_learner.items()}
     jobs = [(lr, s, c) for lr in args.learners for s in range(args.seeds) for c in args.cups]
     rows = []
     t0 = time.perf_counter()

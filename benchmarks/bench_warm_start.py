@@ -71,14 +71,14 @@ def main() -> int:
     ap.add_argument("--budget", type=int, default=40)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                    help="an OSP hyperparameter for every run, the value as JSON (e.g. --set kappa=2.0)")
+                    help="an OSP hyperparameter for every run, as `bp learn --set` takes it (e.g. --set kappa=2.0)")
     ap.add_argument("--no-cold", action="store_true", help="only the warm-started runs")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    settings = {}
-    for item in args.settings:
-        key, _, value = item.partition("=")
-        settings[key] = json.loads(value)
+    from beerpong_core.learning import parse_settings
+    from beerpong_learners.osp import OneStepPilco
+
+    settings = parse_settings(args.settings, OneStepPilco.hyperparameters, "osp")
     from beerpong_core.store import open_store
 
     with open_store(args.data) as store:
