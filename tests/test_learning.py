@@ -299,52 +299,48 @@ def test_osp_sqp_iterations_must_be_positive():
     assert not Path("x.h5").exists()
 
 
-def test_osp_passes_its_sqp_iteration_limit_to_the_planner(monkeypatch):
+def _osp_told_six_rollouts(monkeypatch, record, **settings):
+    """An OSP on the test LineSimulator, told 6 rollouts, whose every ``plan()`` call is passed to ``record``.
+
+    Returns ``(learner, cup)``; ``record(kwargs)`` is called with the planner's keyword arguments.
+    """
     from beerpong_core.testing import LineSimulator
     from beerpong_learners import osp
 
-    seen = []
     real_plan = osp.plan
 
     def plan(*args, **kwargs):
-        seen.append(kwargs["max_iter"])
+        record(kwargs)
         return real_plan(*args, **kwargs)
 
     monkeypatch.setattr(osp, "plan", plan)
     sim = LineSimulator()
-    learner = osp.OneStepPilco(n_initial=1, sqp_max_iter=7)
+    learner = osp.OneStepPilco(n_initial=1, **settings)
     learner.setup(sim.n_params, sim.parameter_bounds(), np.zeros(sim.n_params), 0)
     rng = np.random.default_rng(0)
     learner.tell([sim.simulate(x, sim.cup_position(2.8)) for x in rng.normal(0.0, 0.3, (6, sim.n_params))])
-    learner.ask(sim.cup_position(2.8))
+    return learner, sim.cup_position(2.8)
+
+
+def test_osp_passes_its_sqp_iteration_limit_to_the_planner(monkeypatch):
+    seen = []
+    learner, cup = _osp_told_six_rollouts(monkeypatch, lambda kwargs: seen.append(kwargs["max_iter"]),
+                                          sqp_max_iter=7)
+    learner.ask(cup)
     assert seen and set(seen) == {7}
 
 
 def test_osp_fits_and_plans_on_one_blas_thread(monkeypatch):
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from beerpong_core.testing import LineSimulator
-    from beerpong_learners import osp
-
     def blas_threads():
         return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
 
     seen = []
-    real_plan = osp.plan
-
-    def plan(*args, **kwargs):
-        seen.append(blas_threads())
-        return real_plan(*args, **kwargs)
-
-    monkeypatch.setattr(osp, "plan", plan)
-    sim = LineSimulator()
-    learner = osp.OneStepPilco(n_initial=1)
-    learner.setup(sim.n_params, sim.parameter_bounds(), np.zeros(sim.n_params), 0)
-    rng = np.random.default_rng(0)
-    learner.tell([sim.simulate(x, sim.cup_position(2.8)) for x in rng.normal(0.0, 0.3, (6, sim.n_params))])
+    learner, cup = _osp_told_six_rollouts(monkeypatch, lambda kwargs: seen.append(blas_threads()))
     with threadpool_limits(limits=2, user_api="blas"):  # as on the 2-core machine (if this one has 2)
         before = blas_threads()
-        learner.ask(sim.cup_position(2.8))
+        learner.ask(cup)
         after = blas_threads()
     assert seen and all(s == {1} for s in seen)
     assert after == before  # the limit holds only while OSP plans
