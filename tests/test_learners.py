@@ -566,6 +566,66 @@ def test_osp_deadline_factor_and_score_points_agree_with_the_planner():
     np.testing.assert_allclose(learner.score_points(thetas, 2.8), expected, rtol=1e-9, atol=1e-9)
 
 
+def _two_branch_rollouts(sim, rng, n):
+    """LineSimulator throws whose release comes at 0.05 s where x[0] < 0 and at 0.15 s elsewhere (two branches)."""
+    return [sim.simulate(x, sim.cup_position(2.8)).replace(release_time=0.05 if x[0] < 0 else 0.15)
+            for x in rng.normal(0.0, 0.3, (n, P))]
+
+
+def test_osp_branch_factor_keeps_a_plan_in_its_start_branch_and_its_gradient_is_exact():
+    from beerpong_core.testing import LineSimulator
+
+    sim = LineSimulator()
+    learner = OneStepPilco(n_initial=1)
+    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    rng = np.random.default_rng(1)
+    learner.tell(_two_branch_rollouts(sim, rng, 30))
+    learner._fit()
+    early = learner._branch_factor(0.05)
+    inside = learner.X_[np.argmin(learner.X_[:, 0])]  # the throw deepest in the early branch
+    across = learner.X_[np.argmax(learner.X_[:, 0])]  # and in the late one
+    assert early(inside)[0] > math.log(0.9)  # in the start's branch: no cost
+    assert early(across)[0] < math.log(0.01)  # in the other branch: all but forbidden
+    assert learner._branch_factor(0.15)(across)[0] > math.log(0.9)
+    for theta in rng.normal(0.0, 0.3, (3, P)):
+        value, grad = early(theta)
+        eps = 1e-6
+        fd = np.array([(early(theta + eps * e)[0] - early(theta - eps * e)[0]) / (2 * eps) for e in np.eye(P)])
+        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
+    assert OneStepPilco(release_window=0.0)._branch_factor(0.05) is None  # 0 turns it off
+
+
+def test_osp_plans_each_start_inside_the_branch_of_its_seed(monkeypatch):
+    """Every SQP group gets the branch factor of its own seed's release time, on top of the target's constraints."""
+    from beerpong_core.testing import LineSimulator
+
+    import beerpong_learners.osp as osp_module
+
+    sim = LineSimulator()
+    learner = OneStepPilco(n_initial=1, n_seeds=3)
+    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    learner.tell(_two_branch_rollouts(sim, np.random.default_rng(2), 30))
+    factors, made = [], []  # the log_factor of each plan() call; the release times branch factors were made for
+    real_plan = osp_module.plan
+    real_branch = learner._branch_factor
+    monkeypatch.setattr(learner, "_branch_factor", lambda t: made.append(t) or real_branch(t))
+
+    def spy(gp, target, b, kappa, starts, bounds, **kw):
+        factors.append(kw["log_factor"])
+        return real_plan(gp, target, b, kappa, starts, bounds, **kw)
+
+    monkeypatch.setattr(osp_module, "plan", spy)
+    learner.ask(sim.cup_position(2.8))
+    seeds = learner._start_indices(2.8)
+    assert len(factors) == len(seeds) == 3
+    assert made[:3] == [float(learner.release_[i]) for i in seeds]
+    base = learner._log_factor(2.8)
+    theta = np.full(P, 0.1)
+    for release, factor in zip(made, factors):
+        expected = base(theta)[0] + real_branch(release)(theta)[0]
+        assert factor(theta)[0] == pytest.approx(expected, rel=1e-12, abs=1e-12)
+
+
 @pytest.mark.parametrize("first_bounce_min", [0.0, 1.2])
 def test_osp_first_bounce_factor_gradient_matches_finite_differences(first_bounce_min):
     from beerpong_core.testing import LineSimulator

@@ -299,6 +299,13 @@ def test_osp_sqp_iterations_must_be_positive():
     assert not Path("x.h5").exists()
 
 
+def test_osp_release_window_must_be_a_time():
+    out = assert_user_error(bp("learn", "--plugin", "osp", "--set", "release_window=-0.01", "--out", "x.h5"),
+                            "release_window must be a time in seconds >= 0")
+    assert "release_window=0.02" in out  # the fix
+    assert not Path("x.h5").exists()
+
+
 def _osp_told_six_rollouts(monkeypatch, record, **settings):
     """An OSP on the test LineSimulator, told 6 rollouts, whose every ``plan()`` call is passed to ``record``.
 

@@ -54,7 +54,19 @@ the flight after the first bounce comes back down to the table's plane
 (:func:`second_bounce_time`, exact for lobs too; NaN, so not a data point,
 without a first bounce on the table), and the objective is multiplied by
 ``P(t2 < deadline)`` (``deadline = 2.0`` s; 0 turns it off).
-All three factors are analytic in ``theta`` with analytic gradients
+**Release branches** (``release_window`` = 0.02 s): the ball leaves the
+holder at the first moment the holder decelerates hard enough, and where
+that deceleration only just touches the threshold, a tiny change of the
+parameters moves the release to a later moment (in this scene, e.g. from
+0.066 s to 0.155 s) and the landing point by a metre.  One GP smooths over
+such a jump, and a plan next to it lands on either side with the model sure
+of neither.  A fourth GP models the release time (every released throw; it
+is continuous inside a branch, and its mean passes through the values in
+between where the branches meet), and each SQP start plans with the factor
+``P(|release - release of its start throw| < release_window)``: inside the
+branch of the throw it starts from, away from the jump.  Starts from
+throws of different branches stay in their own (0 turns it off).
+All the factors are analytic in ``theta`` with analytic gradients
 (:func:`interval_log_prob`), and SLSQP maximises ``log J + sum log P``.
 
 **Confidence bound** (``max_sd``, 0.2 m): SQP keeps the forward model's
@@ -298,6 +310,8 @@ def interval_log_prob(gp: GaussianProcess, theta: np.ndarray, noise_var: float,
 
 #: Noise std (s) of the second-bounce-time model: the simulator is exact, this only regularises.
 T2_NOISE_STD = 0.01
+#: Noise std (s) of the release-time model: the release is decided on the 1 ms control grid.
+RELEASE_NOISE_STD = 0.002
 
 
 class OneStepPilco(BaseLearner):
@@ -309,6 +323,7 @@ class OneStepPilco(BaseLearner):
         "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
         "n_initial": int, "initial_std": float, "first_bounce_min": float, "late_bounce": str,
         "deadline": float, "d2_data": str, "max_sd": float, "n_seeds": int, "sqp_max_iter": int,
+        "release_window": float,
     }
 
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
@@ -319,7 +334,7 @@ class OneStepPilco(BaseLearner):
                  first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
                  first_bounce_min: float = 1.0, late_bounce: str = "extrapolate",
                  deadline: float = 2.0, d2_data: str = "table", max_sd: float = 0.2,
-                 n_seeds: int = 3, sqp_max_iter: int = 30) -> None:
+                 n_seeds: int = 3, sqp_max_iter: int = 30, release_window: float = 0.02) -> None:
         self.b = b
         self.kappa = kappa
         self.n_starts = n_starts
@@ -347,6 +362,7 @@ class OneStepPilco(BaseLearner):
         self.max_sd = max_sd
         self.n_seeds = n_seeds
         self.sqp_max_iter = sqp_max_iter
+        self.release_window = release_window
         from beerpong_core.errors import ConfigError
 
         if target not in ("d2", "rim"):
@@ -360,6 +376,9 @@ class OneStepPilco(BaseLearner):
         if not (math.isfinite(max_sd) and max_sd >= 0):
             raise ConfigError(f"osp: max_sd must be a std in metres >= 0, got {max_sd!r}",
                               "use --set max_sd=0.2 (0 lets plans go wherever the model is unsure)")
+        if not (isinstance(release_window, (int, float)) and math.isfinite(release_window) and release_window >= 0):
+            raise ConfigError(f"osp: release_window must be a time in seconds >= 0, got {release_window!r}",
+                              "use --set release_window=0.02 (0 turns the release-branch constraint off)")
         if not (math.isfinite(deadline) and deadline >= 0):
             raise ConfigError(f"osp: deadline must be a time in seconds >= 0, got {deadline!r}",
                               "use --set deadline=2.0 (0 turns the deadline constraint off)")
@@ -377,6 +396,8 @@ class OneStepPilco(BaseLearner):
         self.in_model_ = np.empty(0, dtype=bool)  # (n,) which points the d2 model is fitted on
         self.y1_ = np.empty(0)  # (n,) first-contact y (m), the second model's targets
         self.t2_ = np.empty(0)  # (n,) time of the second bounce (s), NaN where undefined: the third model's
+        self.release_ = np.empty(0)  # (n,) release time (s), NaN where unknown: the release-branch model's targets
+        self.gp3_: GaussianProcess | None = None
         self.gp1_: GaussianProcess | None = None
         self.gp2_: GaussianProcess | None = None
         self.discarded_: list[np.ndarray] = []
@@ -386,19 +407,23 @@ class OneStepPilco(BaseLearner):
         self._loaded_gp: GaussianProcess | None = None
 
     def _add(self, thetas: np.ndarray, targets: np.ndarray, first: np.ndarray | float | None = None,
-             t2: np.ndarray | float | None = None, in_model: np.ndarray | bool = True) -> None:
+             t2: np.ndarray | float | None = None, in_model: np.ndarray | bool = True,
+             release: np.ndarray | float | None = None) -> None:
         targets = np.atleast_1d(np.asarray(targets, dtype=float))
         self.in_model_ = np.concatenate([self.in_model_, np.broadcast_to(in_model, targets.shape)])
         self.X_ = np.vstack([self.X_, np.atleast_2d(thetas)])
         self.y_ = np.concatenate([self.y_, targets])
         self.y1_ = np.concatenate([self.y1_, targets if first is None else np.atleast_1d(first)])
         self.t2_ = np.concatenate([self.t2_, np.full(len(targets), np.nan) if t2 is None else np.atleast_1d(t2)])
+        self.release_ = np.concatenate([self.release_, np.full(len(targets), np.nan) if release is None
+                                        else np.atleast_1d(release)])
         self._since_refit += len(targets)
 
     def _add_rollouts(self, rollouts: Sequence[Rollout]) -> None:
         self._add(np.array([r.parameters for r in rollouts]), np.array([self.model_value(r) for r in rollouts]),
                   np.array([first_contact(r) for r in rollouts]), np.array([second_bounce_time(r) for r in rollouts]),
-                  np.array([self.in_model(r) for r in rollouts], dtype=bool))
+                  np.array([self.in_model(r) for r in rollouts], dtype=bool),
+                  np.array([r.release_time for r in rollouts]))
 
     def warm_start(self, rollouts: Sequence[Rollout]) -> None:
         super().warm_start(rollouts)
@@ -473,6 +498,8 @@ class OneStepPilco(BaseLearner):
             self.gp1_ = self._fit_aux(self.gp1_, self.y1_, self.noise_std() ** 2, refit)
         if self.deadline > 0:
             self.gp2_ = self._fit_aux(self.gp2_, self.t2_, T2_NOISE_STD**2, refit)
+        if self.release_window > 0:
+            self.gp3_ = self._fit_aux(self.gp3_, self.release_, RELEASE_NOISE_STD**2, refit)
 
     def _first_bounce_spec(self, target: float):
         """``(gp, noise_var, low, high)`` of the first-contact constraint at ``target``, or None when off."""
@@ -500,17 +527,7 @@ class OneStepPilco(BaseLearner):
 
     def _log_factor(self, target: float):
         """The product of the constraint probabilities, in logs, or None without constraints."""
-        factors = [self._as_factor(spec) for spec in self._constraint_specs(target)]
-        if not factors:
-            return None
-        if len(factors) == 1:
-            return factors[0]
-
-        def combined(theta: np.ndarray) -> tuple[float, np.ndarray]:
-            parts = [f(theta) for f in factors]
-            return sum(p[0] for p in parts), sum(p[1] for p in parts)
-
-        return combined
+        return self._product(*(self._as_factor(spec) for spec in self._constraint_specs(target)))
 
     def _fit(self) -> GaussianProcess:
         first = self.gp_ is None
@@ -535,14 +552,39 @@ class OneStepPilco(BaseLearner):
             score += _log_interval(m, np.sqrt(v + noise), low, high)
         return score
 
-    def _start_points(self, target: float) -> np.ndarray:
-        """Where SQP starts: the ``n_seeds`` executed throws the model rates best for ``target``, best first."""
+    def _start_indices(self, target: float) -> np.ndarray:
+        """Where SQP starts: rows of ``X_`` of the ``n_seeds`` executed throws the model rates best for ``target``, best first."""
         idx = np.flatnonzero(self.in_model_)
         if not idx.size:
-            return self.best_for(target)[None, :]
+            return np.array([self._best_index(target)])
         score = self.score_points(self.X_[idx], target)
         order = idx[np.argsort(-score, kind="stable")]
-        return self.X_[order[: max(1, min(int(self.n_seeds), int(self.n_starts)))]]
+        return order[: max(1, min(int(self.n_seeds), int(self.n_starts)))]
+
+    def _branch_factor(self, release_time: float):
+        """``theta -> (log P(release within release_window of release_time), gradient)``, or None when off.
+
+        Keeps a plan in the release branch of its start (see the module docstring).
+        """
+        if self.release_window <= 0 or self.gp3_ is None or not math.isfinite(release_time):
+            return None
+        return self._as_factor((self.gp3_, RELEASE_NOISE_STD**2, release_time - self.release_window,
+                                release_time + self.release_window))
+
+    @staticmethod
+    def _product(*factors):
+        """The product of constraint probabilities (the sum of their logs), or None without any."""
+        factors = [f for f in factors if f is not None]
+        if not factors:
+            return None
+        if len(factors) == 1:
+            return factors[0]
+
+        def combined(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            parts = [f(theta) for f in factors]
+            return sum(p[0] for p in parts), sum(p[1] for p in parts)
+
+        return combined
 
     def best_for(self, target: float) -> np.ndarray:
         """The observed parameters whose d2 came closest to ``target`` (``theta_`` if none).
@@ -552,6 +594,10 @@ class OneStepPilco(BaseLearner):
         """
         if not len(self.y_):
             return self.theta_
+        return self.X_[self._best_index(target)]
+
+    def _best_index(self, target: float) -> int:
+        """The row of ``X_`` that :meth:`best_for` returns (there must be data)."""
         miss = np.abs(self.y_ - target)  # (n,)
         ok = self.in_model_.copy()
         if self.deadline > 0:
@@ -560,7 +606,7 @@ class OneStepPilco(BaseLearner):
             ok &= self.y1_ < target - self.first_bounce_margin
         if ok.any():
             miss = np.where(ok, miss, np.inf)
-        return self.X_[int(np.argmin(miss))]
+        return int(np.argmin(miss))
 
     # ----------------------------------------------------------------- ask/tell
     def _propose(self, cup_position: np.ndarray) -> np.ndarray:
@@ -581,19 +627,22 @@ class OneStepPilco(BaseLearner):
         for _ in range(self.max_replans + 1):
             gp = self._fit()
             log_factor = self._log_factor(target)
-            seeds = self._start_points(target)  # (k, n_params), best first
+            seed_rows = self._start_indices(target)  # (k,) rows of X_, best first
+            seeds = self.X_[seed_rows]  # (k, n_params)
             std = math.sqrt(self.start_var)
             n_perturbed = max(0, int(self.n_starts) - len(seeds))
             groups = [np.vstack([seeds[0], seeds[0] + std * self.rng_.standard_normal((n_perturbed, self.n_params_))])]
             groups += [s[None, :] for s in seeds[1:]]
             candidates = []
-            for starts in groups:
+            for row, starts in zip(seed_rows, groups):
+                # each group plans inside the release branch of its seed throw
+                group_factor = self._product(log_factor, self._branch_factor(float(self.release_[row])))
                 # the SQP box: the safe bounds, intersected with a trust region around the start's data point
                 low = np.maximum(self.low_, starts[0] - self.trust_region)
                 high = np.minimum(self.high_, starts[0] + self.trust_region)
                 candidates += plan(gp, target, self.b, self.kappa, starts, (low, high),
                                    max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale,
-                                   log_factor=log_factor, max_var=self._max_var(),
+                                   log_factor=group_factor, max_var=self._max_var(),
                                    max_iter=self.sqp_max_iter).candidates
             result = best_candidate(candidates)
             self.last_plan_ = result
