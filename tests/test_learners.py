@@ -610,8 +610,11 @@ def test_osp_plans_each_start_inside_the_branch_of_its_seed(monkeypatch):
     real_branch = learner._branch_factor
     monkeypatch.setattr(learner, "_branch_factor", lambda t: made.append(t) or real_branch(t))
 
+    models = []  # the forward model of each plan() call
+
     def spy(gp, target, b, kappa, starts, bounds, **kw):
         factors.append(kw["log_factor"])
+        models.append(gp)
         return real_plan(gp, target, b, kappa, starts, bounds, **kw)
 
     monkeypatch.setattr(osp_module, "plan", spy)
@@ -619,11 +622,42 @@ def test_osp_plans_each_start_inside_the_branch_of_its_seed(monkeypatch):
     seeds = learner._start_indices(2.8)
     assert len(factors) == len(seeds) == 3
     assert made[:3] == [float(learner.release_[i]) for i in seeds]
+    # and each plans on the forward model of its seed's branch
+    assert [id(m) for m in models] == [id(learner.branch_gps_[int(i)]) for i in seeds]
     base = learner._log_factor(2.8)
     theta = np.full(P, 0.1)
     for release, factor in zip(made, factors):
         expected = base(theta)[0] + real_branch(release)(theta)[0]
         assert factor(theta)[0] == pytest.approx(expected, rel=1e-12, abs=1e-12)
+
+
+def test_osp_branch_model_holds_the_branch_of_its_seed_and_falls_back_to_the_global_model():
+    from beerpong_core.testing import LineSimulator
+
+    import beerpong_learners.osp as osp_module
+
+    sim = LineSimulator()
+    rng = np.random.default_rng(3)
+    rollouts = _two_branch_rollouts(sim, rng, 30)
+    learner = OneStepPilco(n_initial=1)
+    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    learner.tell(rollouts)
+    learner._fit()
+    early = [i for i, r in enumerate(rollouts) if r.release_time == 0.05 and learner.in_model_[i]]
+    assert len(early) >= osp_module.BRANCH_MIN_POINTS  # the setup gives the early branch its own model
+    gp = learner._branch_gp(early[0], 0.05)
+    np.testing.assert_array_equal(gp.X_, learner.X_[early])  # that branch's throws, and only those
+    assert learner._branch_gp(early[0], 0.05) is gp  # kept between refits
+    few = OneStepPilco(n_initial=1)
+    few.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    few.tell(rollouts[: osp_module.BRANCH_MIN_POINTS - 1])  # fewer than BRANCH_MIN_POINTS in any branch
+    few._fit()
+    assert few._branch_gp(0, float(few.release_[0])) is None  # the planner then uses the global model
+    off = OneStepPilco(n_initial=1, branch_models=False)
+    off.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    off.tell(rollouts)
+    off._fit()
+    assert off._branch_gp(early[0], 0.05) is None
 
 
 @pytest.mark.parametrize("first_bounce_min", [0.0, 1.2])

@@ -66,6 +66,19 @@ between where the branches meet), and each SQP start plans with the factor
 ``P(|release - release of its start throw| < release_window)``: inside the
 branch of the throw it starts from, away from the jump.  Starts from
 throws of different branches stay in their own (0 turns it off).
+**Branch models** (``branch_models``, on): and each start plans on a
+forward model of its own branch, a GP fitted on the forward model's points
+released within ``release_window`` of its start throw (once there are
+``BRANCH_MIN_POINTS``; the global model before).  The one global GP must
+fit every jump, and after a warm start with ``run42.h5`` it had a
+length-scale of 0.016 rad on the shoulder's goal: its std grew within a few
+hundredths of a radian of the data, and the expected reward's variance term
+kept each plan that close (at 2.45-2.5 m the plans crept by ~1.4 cm a
+rollout).  Inside one branch there is no jump, and the same data gave
+length-scales of 0.25-0.55 rad on that parameter.  The constraint models
+stay global: the release model must see the other branches to know where
+they begin, and the deadline and first-contact models were left as they
+were (branch-wise versions of them are not measured).
 All the factors are analytic in ``theta`` with analytic gradients
 (:func:`interval_log_prob`), and SLSQP maximises ``log J + sum log P``.
 
@@ -312,6 +325,8 @@ def interval_log_prob(gp: GaussianProcess, theta: np.ndarray, noise_var: float,
 T2_NOISE_STD = 0.01
 #: Noise std (s) of the release-time model: the release is decided on the 1 ms control grid.
 RELEASE_NOISE_STD = 0.002
+#: A release branch gets its own forward model once it holds this many of the forward model's points.
+BRANCH_MIN_POINTS = 10
 
 
 class OneStepPilco(BaseLearner):
@@ -323,7 +338,7 @@ class OneStepPilco(BaseLearner):
         "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
         "n_initial": int, "initial_std": float, "first_bounce_min": float, "late_bounce": str,
         "deadline": float, "d2_data": str, "max_sd": float, "n_seeds": int, "sqp_max_iter": int,
-        "release_window": float,
+        "release_window": float, "branch_models": bool,
     }
 
     def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
@@ -334,7 +349,8 @@ class OneStepPilco(BaseLearner):
                  first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
                  first_bounce_min: float = 1.0, late_bounce: str = "extrapolate",
                  deadline: float = 2.0, d2_data: str = "table", max_sd: float = 0.2,
-                 n_seeds: int = 3, sqp_max_iter: int = 30, release_window: float = 0.02) -> None:
+                 n_seeds: int = 3, sqp_max_iter: int = 30, release_window: float = 0.02,
+                 branch_models: bool = True) -> None:
         self.b = b
         self.kappa = kappa
         self.n_starts = n_starts
@@ -363,6 +379,7 @@ class OneStepPilco(BaseLearner):
         self.n_seeds = n_seeds
         self.sqp_max_iter = sqp_max_iter
         self.release_window = release_window
+        self.branch_models = branch_models
         from beerpong_core.errors import ConfigError
 
         if target not in ("d2", "rim"):
@@ -398,6 +415,8 @@ class OneStepPilco(BaseLearner):
         self.t2_ = np.empty(0)  # (n,) time of the second bounce (s), NaN where undefined: the third model's
         self.release_ = np.empty(0)  # (n,) release time (s), NaN where unknown: the release-branch model's targets
         self.gp3_: GaussianProcess | None = None
+        self.branch_gps_: dict[int, GaussianProcess] = {}  # forward models of release branches, by seed row
+        self._refitted = False
         self.gp1_: GaussianProcess | None = None
         self.gp2_: GaussianProcess | None = None
         self.discarded_: list[np.ndarray] = []
@@ -535,7 +554,8 @@ class OneStepPilco(BaseLearner):
         self._fit_constraints(refit)
         X, y = self.X_[self.in_model_], self.y_[self.in_model_]  # (m, n_params), (m,)
         self.gp_ = self._fit_gp(self.gp_ or self._loaded_gp, X, y, self.noise_std() ** 2, refit, first)
-        if first or (refit and len(y) >= 3):
+        self._refitted = first or (refit and len(y) >= 3)
+        if self._refitted:
             self._since_refit = 0
         return self.gp_
 
@@ -570,6 +590,32 @@ class OneStepPilco(BaseLearner):
             return None
         return self._as_factor((self.gp3_, RELEASE_NOISE_STD**2, release_time - self.release_window,
                                 release_time + self.release_window))
+
+    def _branch_gp(self, row: int, release_time: float) -> GaussianProcess | None:
+        """The forward model of the release branch of the throw in row ``row`` of ``X_``, or None (then the global one).
+
+        Fitted on the forward model's points released within ``release_window``
+        of ``release_time``, once there are ``BRANCH_MIN_POINTS``; its
+        hyperparameters are fitted when it is first needed and on the refit
+        schedule, from the defaults without restarts (cheap: no jumps, so the
+        likelihood is smooth); between refits only its data change.
+        """
+        if not self.branch_models or self.release_window <= 0 or not math.isfinite(release_time):
+            return None
+        mask = self.in_model_ & (np.abs(self.release_ - release_time) <= self.release_window)  # NaN: False
+        if mask.sum() < BRANCH_MIN_POINTS:
+            return None
+        X, y = self.X_[mask], self.y_[mask]  # (m, n_params), (m,)
+        gp = self.branch_gps_.get(row)
+        if gp is None or self._refitted:
+            gp = gp or self._new_gp(self.noise_std() ** 2)
+            gp.fixed_noise = self.noise_std() ** 2
+            gp.fit(X, y, optimize=True, n_restarts=0)
+            self.branch_gps_[row] = gp
+        else:
+            gp.fixed_noise = self.noise_std() ** 2
+            gp.set_data(X, y)
+        return gp
 
     @staticmethod
     def _product(*factors):
@@ -636,11 +682,13 @@ class OneStepPilco(BaseLearner):
             candidates = []
             for row, starts in zip(seed_rows, groups):
                 # each group plans inside the release branch of its seed throw
-                group_factor = self._product(log_factor, self._branch_factor(float(self.release_[row])))
+                release = float(self.release_[row])
+                group_factor = self._product(log_factor, self._branch_factor(release))
+                group_gp = self._branch_gp(int(row), release) or gp
                 # the SQP box: the safe bounds, intersected with a trust region around the start's data point
                 low = np.maximum(self.low_, starts[0] - self.trust_region)
                 high = np.minimum(self.high_, starts[0] + self.trust_region)
-                candidates += plan(gp, target, self.b, self.kappa, starts, (low, high),
+                candidates += plan(group_gp, target, self.b, self.kappa, starts, (low, high),
                                    max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale,
                                    log_factor=group_factor, max_var=self._max_var(),
                                    max_iter=self.sqp_max_iter).candidates
