@@ -1,11 +1,12 @@
-"""Time one OSP step as the learner runs it: model refits (all three GPs) plus planning.
+"""Time one OSP step as the learner runs it: model refits (all its GPs) plus planning.
 
 OSP is warm-started with the first ``--n`` rollouts of ``--data`` (real
 rollouts of this simulator) and asked for a throw once (the cold fits, timed
 separately); then each repetition tells it one more real rollout from the
 rest of the file and times ``ask()``: on every ``refit_every``-th step the
-hyperparameters of the forward, first-contact and deadline GPs are re-fitted
-from their previous values, otherwise only the data change.  Run on an idle
+hyperparameters of the forward, first-contact, deadline and release-time GPs
+and of the branch models are re-fitted from their previous values, otherwise
+only the data change.  Run on an idle
 machine::
 
     python benchmarks/bench_osp_step.py --n 200 --reps 20

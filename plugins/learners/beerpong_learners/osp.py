@@ -120,11 +120,11 @@ perturbations of it, ``N(0, initial_std^2 I)``, before planning begins; the
 design goes on until at least one throw has come down on the table (until
 then the forward model has no data).
 **Hyperparameter refits** (the paper's future work): the signal variance and
-length-scales of all three GPs are re-fitted by maximum marginal likelihood
+length-scales of all four GPs are re-fitted by maximum marginal likelihood
 (log-normal prior on the length-scales: median ``length_scale_prior`` = 2
 standard deviations of the data along each parameter, log-std 1) every
 ``refit_every`` rollouts, warm-started from the previous values; between
-refits only the data change.  The prior's median was 0.5 until 2026-12-14;
+refits only the data change (the branch models: :meth:`_branch_gp`).  The prior's median was 0.5 until 2026-12-14;
 2.0 reached the first success within 20 rollouts in 14 of 30 cold benchmark
 runs instead of 9, and in 16 of 40 instead of 9 at four other cups
 (docs/learners.md).
@@ -596,9 +596,10 @@ class OneStepPilco(BaseLearner):
 
         Fitted on the forward model's points released within ``release_window``
         of ``release_time``, once there are ``BRANCH_MIN_POINTS``; its
-        hyperparameters are fitted when it is first needed and on the refit
-        schedule, from the defaults without restarts (cheap: no jumps, so the
-        likelihood is smooth); between refits only its data change.
+        hyperparameters are fitted when it is first needed (from the GP's
+        defaults) and at every refit of the global models (from its previous
+        values), without restarts; between refits only its data change.
+        None with ``branch_models`` off or ``release_window = 0``.
         """
         if not self.branch_models or self.release_window <= 0 or not math.isfinite(release_time):
             return None
@@ -608,7 +609,8 @@ class OneStepPilco(BaseLearner):
         X, y = self.X_[mask], self.y_[mask]  # (m, n_params), (m,)
         gp = self.branch_gps_.get(row)
         if gp is None or self._refitted:
-            gp = gp or self._new_gp(self.noise_std() ** 2)
+            if gp is None:
+                gp = self._new_gp(self.noise_std() ** 2)
             gp.fixed_noise = self.noise_std() ** 2
             gp.fit(X, y, optimize=True, n_restarts=0)
             self.branch_gps_[row] = gp
