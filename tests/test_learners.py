@@ -566,6 +566,16 @@ def test_osp_deadline_factor_and_score_points_agree_with_the_planner():
     np.testing.assert_allclose(learner.score_points(thetas, 2.8), expected, rtol=1e-9, atol=1e-9)
 
 
+def _line_osp(**settings):
+    """``(sim, learner)``: the conformance kit's LineSimulator and an OSP set up on it, planning from the first ask."""
+    from beerpong_core.testing import LineSimulator
+
+    sim = LineSimulator()
+    learner = OneStepPilco(n_initial=1, **settings)
+    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    return sim, learner
+
+
 def _two_branch_rollouts(sim, rng, n):
     """LineSimulator throws whose release comes at 0.05 s where x[0] < 0 and at 0.15 s elsewhere (two branches)."""
     return [sim.simulate(x, sim.cup_position(2.8)).replace(release_time=0.05 if x[0] < 0 else 0.15)
@@ -573,11 +583,7 @@ def _two_branch_rollouts(sim, rng, n):
 
 
 def test_osp_branch_factor_keeps_a_plan_in_its_start_branch_and_its_gradient_is_exact():
-    from beerpong_core.testing import LineSimulator
-
-    sim = LineSimulator()
-    learner = OneStepPilco(n_initial=1)
-    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    sim, learner = _line_osp()
     rng = np.random.default_rng(1)
     learner.tell(_two_branch_rollouts(sim, rng, 30))
     learner._fit()
@@ -597,13 +603,9 @@ def test_osp_branch_factor_keeps_a_plan_in_its_start_branch_and_its_gradient_is_
 
 def test_osp_plans_each_start_inside_the_branch_of_its_seed(monkeypatch):
     """Every SQP group gets the branch factor of its own seed's release time, on top of the target's constraints."""
-    from beerpong_core.testing import LineSimulator
-
     import beerpong_learners.osp as osp_module
 
-    sim = LineSimulator()
-    learner = OneStepPilco(n_initial=1, n_seeds=3)
-    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    sim, learner = _line_osp(n_seeds=3)
     learner.tell(_two_branch_rollouts(sim, np.random.default_rng(2), 30))
     factors, made = [], []  # the log_factor of each plan() call; the release times branch factors were made for
     real_plan = osp_module.plan
@@ -632,15 +634,10 @@ def test_osp_plans_each_start_inside_the_branch_of_its_seed(monkeypatch):
 
 
 def test_osp_branch_model_holds_the_branch_of_its_seed_and_falls_back_to_the_global_model():
-    from beerpong_core.testing import LineSimulator
-
     import beerpong_learners.osp as osp_module
 
-    sim = LineSimulator()
-    rng = np.random.default_rng(3)
-    rollouts = _two_branch_rollouts(sim, rng, 30)
-    learner = OneStepPilco(n_initial=1)
-    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    sim, learner = _line_osp()
+    rollouts = _two_branch_rollouts(sim, np.random.default_rng(3), 30)
     learner.tell(rollouts)
     learner._fit()
     early = [i for i, r in enumerate(rollouts) if r.release_time == 0.05 and learner.in_model_[i]]
@@ -648,13 +645,11 @@ def test_osp_branch_model_holds_the_branch_of_its_seed_and_falls_back_to_the_glo
     gp = learner._branch_gp(early[0], 0.05)
     np.testing.assert_array_equal(gp.X_, learner.X_[early])  # that branch's throws, and only those
     assert learner._branch_gp(early[0], 0.05) is gp  # kept between refits
-    few = OneStepPilco(n_initial=1)
-    few.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    _, few = _line_osp()
     few.tell(rollouts[: osp_module.BRANCH_MIN_POINTS - 1])  # fewer than BRANCH_MIN_POINTS in any branch
     few._fit()
     assert few._branch_gp(0, float(few.release_[0])) is None  # the planner then uses the global model
-    off = OneStepPilco(n_initial=1, branch_models=False)
-    off.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    _, off = _line_osp(branch_models=False)
     off.tell(rollouts)
     off._fit()
     assert off._branch_gp(early[0], 0.05) is None
