@@ -653,6 +653,12 @@ def test_osp_branch_model_holds_the_branch_of_its_seed_and_falls_back_to_the_glo
     off.tell(rollouts)
     off._fit()
     assert off._branch_gp(early[0], 0.05) is None
+    _, loaded = _line_osp()  # points of a GP model file (bp gp fit --out) carry no release time
+    model_file = _two_branch_rollouts(sim, np.random.default_rng(4), 5)
+    loaded._add(np.array([r.parameters for r in model_file]), np.array([loaded.model_value(r) for r in model_file]))
+    loaded.tell(rollouts)  # the same 30 throws as above, whose early branch has a model of its own there
+    loaded._fit()
+    assert loaded._branch_gp(5 + early[0], 0.05) is None  # their branch is unknown: the global model keeps them
 
 
 @pytest.mark.parametrize("first_bounce_min", [0.0, 1.2])

@@ -599,9 +599,14 @@ class OneStepPilco(BaseLearner):
         hyperparameters are fitted when it is first needed (from the GP's
         defaults) and at every refit of the global models (from its previous
         values), without restarts; between refits only its data change.
-        None with ``branch_models`` off or ``release_window = 0``.
+        None with ``branch_models`` off or ``release_window = 0``, and while
+        some of the forward model's points have no known release time (those
+        of a model loaded with :meth:`load_model`, which stores none): their
+        branch is unknown, and a branch model without them would drop them.
         """
         if not self.branch_models or self.release_window <= 0 or not math.isfinite(release_time):
+            return None
+        if np.isnan(self.release_[self.in_model_]).any():
             return None
         mask = self.in_model_ & (np.abs(self.release_ - release_time) <= self.release_window)  # NaN: False
         if mask.sum() < BRANCH_MIN_POINTS:
