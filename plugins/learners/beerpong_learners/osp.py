@@ -601,7 +601,8 @@ class OneStepPilco(BaseLearner):
         values), without restarts; between refits only its data change.
         None with ``branch_models`` off or ``release_window = 0``, and while
         some of the forward model's points have no known release time (those
-        of a model loaded with :meth:`load_model`, which stores none): their
+        of a model loaded with :meth:`load_model`, which stores none; with
+        ``d2_data="all"``, throws never released and discarded plans): their
         branch is unknown, and a branch model without them would drop them.
         """
         if not self.branch_models or self.release_window <= 0 or not math.isfinite(release_time):
