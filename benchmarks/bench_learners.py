@@ -96,7 +96,8 @@ def summarise(rows: list[dict], budget: int) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--learners", nargs="+", default=["osp", "power", "fd"])
-    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--seeds", type=int, default=5, help="how many seeds: --first-seed, --first-seed + 1, ...")
+    ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--cups", type=float, nargs="+", default=[2.2, 2.8, 3.4])
     ap.add_argument("--budget", type=int, default=400)
     ap.add_argument("--jobs", type=int, default=2)
@@ -113,7 +114,8 @@ def main() -> int:
     settings = {learner: parse_settings(items, resolve(get_registry().get("learners", learner).factory).hyperparameters,
                                         learner)
                 for learner, items in by_learner.items()}
-    jobs = [(lr, s, c) for lr in args.learners for s in range(args.seeds) for c in args.cups]
+    jobs = [(lr, s, c) for lr in args.learners for s in range(args.first_seed, args.first_seed + args.seeds)
+            for c in args.cups]
     rows = []
     t0 = time.perf_counter()
     with cf.ProcessPoolExecutor(args.jobs) as pool:
