@@ -644,7 +644,15 @@ def test_osp_branch_model_holds_the_branch_of_its_seed_and_falls_back_to_the_glo
     assert len(early) >= osp_module.BRANCH_MIN_POINTS  # the setup gives the early branch its own model
     gp = learner._branch_gp(early[0], 0.05)
     np.testing.assert_array_equal(gp.X_, learner.X_[early])  # that branch's throws, and only those
-    assert learner._branch_gp(early[0], 0.05) is gp  # kept between refits
+    hyper = gp.signal_variance_, gp.length_scales_.copy()  # in the data's units
+    x = np.zeros(P)
+    x[0] = -0.2
+    learner.tell([sim.simulate(x, sim.cup_position(2.8)).replace(release_time=0.05)])  # one more early throw
+    learner._fit()  # no refit due: only the data change
+    assert learner._branch_gp(early[0], 0.05) is gp
+    assert gp.signal_variance_ == pytest.approx(hyper[0], rel=1e-9)  # the hyperparameters kept
+    np.testing.assert_allclose(gp.length_scales_, hyper[1], rtol=1e-9)
+    np.testing.assert_array_equal(gp.X_, learner.X_[early + [30]])
     _, few = _line_osp()
     few.tell(rollouts[: osp_module.BRANCH_MIN_POINTS - 1])  # fewer than BRANCH_MIN_POINTS in any branch
     few._fit()
