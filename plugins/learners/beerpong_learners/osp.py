@@ -66,7 +66,7 @@ between where the branches meet), and each SQP start plans with the factor
 ``P(|release - release of its start throw| < release_window)``: inside the
 branch of the throw it starts from, away from the jump.  Starts from
 throws of different branches stay in their own (0 turns it off).
-**Branch models** (``branch_models``, on): and each start plans on a
+**Branch models** (``branch_models``, on): each start also plans on a
 forward model of its own branch, a GP fitted on the forward model's points
 released within ``release_window`` of its start throw (once there are
 ``BRANCH_MIN_POINTS``; the global model before).  The one global GP must
@@ -74,7 +74,7 @@ fit every jump, and after a warm start with ``run42.h5`` it had a
 length-scale of 0.016 rad on the shoulder's goal: its std grew within a few
 hundredths of a radian of the data, and the expected reward's variance term
 kept each plan that close (at 2.45-2.5 m the plans crept by ~1.4 cm a
-rollout).  Inside one branch there is no jump, and the same data gave
+rollout).  Inside one branch there is no release jump, and the same data gave
 length-scales of 0.25-0.55 rad on that parameter.  The constraint models
 stay global: the release model must see the other branches to know where
 they begin, and the deadline and first-contact models were left as they
