@@ -612,17 +612,10 @@ class OneStepPilco(BaseLearner):
         mask = self.in_model_ & (np.abs(self.release_ - release_time) <= self.release_window)  # NaN: False
         if mask.sum() < BRANCH_MIN_POINTS:
             return None
-        X, y = self.X_[mask], self.y_[mask]  # (m, n_params), (m,)
-        gp = self.branch_gps_.get(row)
-        if gp is None or self._refitted:
-            if gp is None:
-                gp = self._new_gp(self.noise_std() ** 2)
-            gp.fixed_noise = self.noise_std() ** 2
-            gp.fit(X, y, optimize=True, n_restarts=0)
-            self.branch_gps_[row] = gp
-        else:
-            gp.fixed_noise = self.noise_std() ** 2
-            gp.set_data(X, y)
+        # first=False: no restarts, even for a new model (a new one is still optimised, as refit=True)
+        gp = self._fit_gp(self.branch_gps_.get(row), self.X_[mask], self.y_[mask], self.noise_std() ** 2,
+                          refit=self._refitted or row not in self.branch_gps_, first=False)
+        self.branch_gps_[row] = gp
         return gp
 
     @staticmethod
