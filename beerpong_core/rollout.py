@@ -123,6 +123,11 @@ class Rollout:
     release_velocity: np.ndarray = field(default=_NAN3)  # (3,) ball velocity at release, m/s
     final_position: np.ndarray = field(default=_NAN3)  # (3,) ball centre when the episode ended, m
     end_time: float = math.nan  # s, episode time when simulation stopped (outcome decided)
+    # How hard the motors were driven until release: the peak over the active joints of |commanded torque| /
+    # torque limit (> 1: the controller asked for more than the motor gives and was clipped), and the time during
+    # which any joint was so clipped.  NaN: not measured (a simulator without torque limits, or an old store).
+    peak_torque_ratio: float = math.nan
+    saturated_time: float = math.nan  # s
     flags: tuple[str, ...] = ()  # e.g. ("position_clipped", "torque_saturated")
     ball_trajectory: np.ndarray | None = None  # (n, 4) float32 rows [t, x, y, z], after release
 
@@ -133,7 +138,8 @@ class Rollout:
         object.__setattr__(self, "cup_position", _frozen_array(self.cup_position, (3,)))
         for name in ("release_position", "release_velocity", "final_position"):
             object.__setattr__(self, name, _frozen_array(getattr(self, name), (3,)))
-        for name in ("reward", "delta", "dist2_bottom", "dist2_mid", "dist2_top", "release_time", "end_time"):
+        for name in ("reward", "delta", "dist2_bottom", "dist2_mid", "dist2_top", "release_time", "end_time",
+                     "peak_torque_ratio", "saturated_time"):
             object.__setattr__(self, name, float(getattr(self, name)))
         object.__setattr__(self, "success", bool(self.success))
         if self.status not in STATUSES:
@@ -252,6 +258,9 @@ class Rollout:
         lines.append("d2            " + ("none" if math.isnan(self.d2) else f"{self.d2:.3f} m"))
         lines.append(f"reward        {self.reward:.4f}" + ("" if math.isnan(self.delta) else f"  (delta={self.delta:.4f} m^2)"))
         lines.append(f"success       {'yes' if self.success else 'no'}")
+        if not math.isnan(self.peak_torque_ratio):
+            lines.append(f"torque        peak {self.peak_torque_ratio:.2f} x the limit"
+                         + (f", clipped for {self.saturated_time * 1e3:.0f} ms" if self.saturated_time > 0 else ""))
         if self.flags:
             lines.append(f"flags         {', '.join(self.flags)}")
         return "\n".join(lines)

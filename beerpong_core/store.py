@@ -148,6 +148,10 @@ _COLUMNS: tuple[_Column, ...] = (
     _Column("release_velocity", "rollout", "f8", (3,), "m/s", "ball velocity at release; NaN if never released"),
     _Column("final_position", "rollout", "f8", (3,), "m", "ball centre when the episode ended"),
     _Column("end_time", "rollout", "f8", (), "s", "episode time when simulation stopped"),
+    _Column("peak_torque_ratio", "rollout", "f8", (), "1",
+            "peak |commanded torque| / limit over the active joints until release; NaN: not measured"),
+    _Column("saturated_time", "rollout", "f8", (), "s",
+            "time until release during which a commanded torque exceeded its limit; NaN: not measured"),
     _Column("flags_start", "rollout", "i8", (), "byte index", "first byte of this rollout's flags in flags_json"),
     _Column("flags_len", "rollout", "i8", (), "bytes", "length of this rollout's flags JSON in flags_json"),
     _Column("iteration", "rollout", "i8", (), "index", "learner update index the rollout belongs to"),
@@ -165,6 +169,9 @@ _COLUMNS: tuple[_Column, ...] = (
             "flat byte table: each rollout's flags as a JSON list of strings (ASCII, \\u-escaped)"),
 )
 _COLUMN = {c.name: c for c in _COLUMNS}
+# Columns added to schema version 1 after its first files were written (beerpong-core 0.2): a run without
+# them reads as NaN there; every other column is required.
+_ADDED_COLUMNS = ("peak_torque_ratio", "saturated_time")
 _ROLLOUT_COLUMNS = tuple(c for c in _COLUMNS if c.table == "rollout")
 _CHUNK_ROWS = {"rollout": 128, "bounce": 256, "trajectory": 4096, "flags": 4096}
 _TABLE_ROWS = {
@@ -554,6 +561,8 @@ class RunWriter:
             "release_velocity": rollout.release_velocity,
             "final_position": rollout.final_position,
             "end_time": rollout.end_time,
+            "peak_torque_ratio": rollout.peak_torque_ratio,
+            "saturated_time": rollout.saturated_time,
             "flags_start": rows["flags"],
             "flags_len": flags.size,
             "iteration": operator.index(iteration),
@@ -895,9 +904,12 @@ class StoreReader:
         return np.abs(cup_y - distance) <= _CUP_TOLERANCE
 
     def _read(self, group: h5py.Group, names: Sequence[str], n: int) -> dict[str, np.ndarray]:
-        """The first ``n`` rows of per-rollout datasets ``names``."""
+        """The first ``n`` rows of per-rollout datasets ``names`` (NaN for a column added after the run was written)."""
         out = {}
         for name in names:
+            if name in _ADDED_COLUMNS and name not in group:
+                out[name] = np.full(n, np.nan)
+                continue
             ds = group[name]
             ds.refresh()
             out[name] = ds[:n]
@@ -988,6 +1000,8 @@ class StoreReader:
                     release_velocity=d["release_velocity"][i],
                     final_position=d["final_position"][i],
                     end_time=d["end_time"][i],
+                    peak_torque_ratio=d["peak_torque_ratio"][i],
+                    saturated_time=d["saturated_time"][i],
                     flags=flags,
                     ball_trajectory=traj,
                 ))

@@ -80,7 +80,12 @@ class ArmResult:
     velocity: np.ndarray  # (3,) m/s
     angular_velocity: np.ndarray  # (3,) rad/s
     rack_acceleration: np.ndarray  # (n_steps, 3) holder acceleration up to and including release
-    torque_saturated: bool
+    torque_ratio: np.ndarray  # (3,) peak |commanded torque| / limit of each active joint, up to release
+    saturated_time: float  # s during which any active joint's commanded torque exceeded its limit
+
+    @property
+    def torque_saturated(self) -> bool:
+        return bool(np.max(self.torque_ratio) > 1.0)
 
 
 class ArmPhase:
@@ -200,11 +205,14 @@ class ArmPhase:
                 return self._released(k, k * h, x, acc[: k + 1], torque_log)
             if t_next >= t_end - 1e-12:
                 nan3 = np.full(3, np.nan)
-                return ArmResult(False, -1, float("nan"), nan3, nan3, nan3, acc, self._saturated(torque_log, len(acc)))
+                return ArmResult(False, -1, float("nan"), nan3, nan3, nan3, acc, *self._torque_use(torque_log, len(acc)))
 
-    def _saturated(self, torque_log, n: int) -> bool:
-        tau = torque_log.data()[:, :n]
-        return bool(np.any(np.abs(tau) > self.torque_limits[:, None]))
+    def _torque_use(self, torque_log, n: int) -> tuple[np.ndarray, float]:
+        """``(peak ratio (3,), saturated time)`` of the commanded torques of the first ``n`` control steps."""
+        ratio = np.abs(torque_log.data()[:, :n]) / self.torque_limits[:, None]  # (3, n)
+        if ratio.shape[1] == 0:
+            return np.zeros(len(self.torque_limits)), 0.0
+        return ratio.max(axis=1), float(np.count_nonzero((ratio > 1.0).any(axis=0)) * self.config.control_step)
 
     def _released(self, k: int, t: float, x: np.ndarray, acc: np.ndarray, torque_log) -> ArmResult:
         plant, ctx = self.plant, self._kin_context
@@ -212,4 +220,4 @@ class ArmPhase:
         pose = self._holder.EvalPoseInWorld(ctx)
         spatial_v = self._holder.EvalSpatialVelocityInWorld(ctx)
         return ArmResult(True, k, t, np.array(pose.translation()), np.array(spatial_v.translational()),
-                         np.array(spatial_v.rotational()), acc, self._saturated(torque_log, k + 1))
+                         np.array(spatial_v.rotational()), acc, *self._torque_use(torque_log, k + 1))

@@ -58,6 +58,10 @@ class DrakeSimConfig:
     kp: tuple[float, ...] = (200.0, 300.0, 100.0, 100.0, 10.0, 10.0, 2.5)  # N m / rad
     kd: tuple[float, ...] = (7.0, 15.0, 5.0, 2.5, 0.3, 0.3, 0.05)  # N m s / rad
     joint_limit_margin: float = math.radians(5.0)  # rad, desired positions are clipped this far inside the limits
+    # What a commanded torque beyond a joint's limit means (docs/scene.md, "Torque limits"): "clip" saturates
+    # the motor command and goes on (flag torque_saturated); "fail" stops the throw as a real controller's
+    # torque fault would (status joint_limit, reward 0, no release).
+    torque_limit_mode: str = "clip"
 
     # --- ball and holder
     ball_radius: float = 0.020  # m, ping-pong ball (40 mm)
@@ -111,6 +115,8 @@ class DrakeSimConfig:
             raise ConfigError(
                 f"release_acceleration {self.release_acceleration} m/s^2 is at or below g: with the 'norm' rule "
                 "the ball would leave the holder at rest", "use a threshold above 9.81 m/s^2")
+        if self.torque_limit_mode not in ("clip", "fail"):
+            raise ConfigError(f"unknown torque_limit_mode {self.torque_limit_mode!r}", "use 'clip' or 'fail'")
         if not self.release_acceleration > 0:
             raise ConfigError(f"release_acceleration must be positive, got {self.release_acceleration}")
         room = self.cup_height - 2.0 * self.ball_radius

@@ -173,12 +173,16 @@ class DrakeWamSimulator:
             arm = self.arm.run(t, q_d, v_d, a_d, t_stop=self.settle_time(t, v_d, a_d))
         except RuntimeError:
             return Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="solver_failed", flags=flags)
+        torque = {"peak_torque_ratio": float(np.max(arm.torque_ratio)), "saturated_time": arm.saturated_time}
         if arm.torque_saturated:
             flags = flags + ("torque_saturated",)
+            if c.torque_limit_mode == "fail":  # a real controller faults: the throw stops, nothing is released
+                return Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="joint_limit",
+                               flags=flags, end_time=c.episode_duration, **torque)
         if not arm.released:
             return Rollout(parameters=p, cup_position=cup_position, reward=0.0,
                            status="no_release" if status == "ok" else status, flags=flags,
-                           end_time=c.episode_duration)
+                           end_time=c.episode_duration, **torque)
         ball = self.ball.run(arm.release_time, arm.position, arm.velocity, arm.angular_velocity,
                              cup_position, c.episode_duration)
         if ball.solver_failed:
@@ -194,7 +198,7 @@ class DrakeWamSimulator:
             status=status, success=success, delta=terms.delta, dist2_bottom=terms.dist2_bottom,
             dist2_mid=terms.dist2_mid, dist2_top=terms.dist2_top, bounces=ball.bounces,
             release_time=arm.release_time, release_position=arm.position, release_velocity=arm.velocity,
-            final_position=ball.final_position, end_time=ball.end_time, flags=flags, ball_trajectory=traj,
+            final_position=ball.final_position, end_time=ball.end_time, flags=flags, ball_trajectory=traj, **torque,
         )
 
 
