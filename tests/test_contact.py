@@ -1,50 +1,50 @@
-"""The Hunt-Crossley restitution law (beerpong_sim_drake.contact) against a direct integration."""
+"""The contact law's restitution: closed forms against a direct integration, and their inverse (no Drake needed)."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
-
-pytest.importorskip("pydrake")
-
-from beerpong_sim_drake.contact import dissipation_for, restitution_of
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, strategies as st
 from scipy.integrate import solve_ivp
 
-
-def integrated_restitution(alpha: float) -> float:
-    """Restitution of X'' = -X (1 + alpha X')_+ from X = 0, X' = 1, by numerical integration."""
-    def rhs(t, y):
-        x, v = y
-        return [v, -x * max(0.0, 1.0 + alpha * v)]
-
-    def leaves(t, y):
-        return y[0] if t > 1e-9 else 1.0
-
-    leaves.terminal, leaves.direction = True, -1
-    sol = solve_ivp(rhs, [0.0, 100.0], [0.0, 1.0], events=leaves, rtol=1e-11, atol=1e-13, max_step=0.01)
-    return -float(sol.y_events[0][0][1])
+from beerpong_sim_drake.contact import damping_for, damping_ratio_for, restitution_of
 
 
-@pytest.mark.parametrize("alpha", [0.01, 0.2, 1.05, 3.0, 20.0])
-def test_closed_form_matches_the_integrated_impact(alpha):
-    assert restitution_of(alpha) == pytest.approx(integrated_restitution(alpha), abs=1e-6)
+def integrated_restitution(zeta: float, speed: float = 1.0) -> float:
+    """Integrate x'' = -x - 2 zeta x' from x = 0, x' = speed until the force x + 2 zeta x' reaches 0."""
+    def force_zero(t, y):
+        return y[0] + 2.0 * zeta * y[1]
+
+    force_zero.terminal, force_zero.direction = True, -1
+    sol = solve_ivp(lambda t, y: [y[1], -y[0] - 2.0 * zeta * y[1]], [0.0, 100.0], [0.0, speed],
+                    events=force_zero, rtol=1e-11, atol=1e-13)
+    return -sol.y_events[0][0][1] / speed
 
 
-def test_the_first_order_rule_is_wrong_for_lossy_surfaces():
-    # e ~ 1 - 2/3 alpha gives 0.3 at alpha = 1.05; the impact really keeps 58 % of its speed
-    assert restitution_of(1.05) == pytest.approx(0.581, abs=1e-3)
+@pytest.mark.parametrize("zeta", [0.01, 0.04, 0.2, 0.5, 0.7071, 0.9, 1.0, 1.3, 3.0])
+def test_closed_form_matches_integration(zeta):
+    assert restitution_of(zeta) == pytest.approx(integrated_restitution(zeta), abs=1e-8)
 
 
-@settings(max_examples=50, deadline=None)
-@given(e=st.floats(0.01, 0.999), speed=st.floats(0.1, 10.0))
-def test_dissipation_for_inverts_restitution_of(e, speed):
-    d = dissipation_for(e, speed)
-    assert d > 0.0
-    assert restitution_of(d * speed) == pytest.approx(e, abs=1e-9)
+@pytest.mark.parametrize("speed", [0.5, 1.0, 4.0, 8.0, 20.0])
+def test_restitution_does_not_depend_on_impact_speed(speed):
+    """The law is linear: an impact at any speed is the impact at 1 m/s scaled."""
+    assert integrated_restitution(0.3, speed) == pytest.approx(restitution_of(0.3), abs=1e-8)
 
 
-@pytest.mark.parametrize("bad", [0.0, -0.1, 1.2, float("nan")])
-def test_unreachable_restitution_is_refused(bad):
-    with pytest.raises(ValueError, match="restitution"):
-        dissipation_for(bad, 4.0)
+@given(st.floats(min_value=0.01, max_value=1.0))
+def test_damping_ratio_for_inverts_restitution_of(e):
+    assert restitution_of(damping_ratio_for(e)) == pytest.approx(e, abs=1e-10)
+
+
+def test_damping_for_scales_with_stiffness_and_mass():
+    c = damping_for(0.88, 1e5, 0.0027)
+    assert c == pytest.approx(2.0 * damping_ratio_for(0.88) * math.sqrt(1e5 * 0.0027))
+    assert damping_for(1.0, 1e5, 0.0027) == 0.0
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.1, 1.01, float("nan")])
+def test_restitution_outside_its_range_is_refused(bad):
+    with pytest.raises(ValueError):
+        damping_ratio_for(bad)

@@ -244,50 +244,83 @@ def test_arm_at_rest_never_releases(drake_sim):
 
 
 # ------------------------------------------------------------------ contact
-def test_restitution_of_a_vertical_drop_on_the_table(drake_sim):
+def rebound_restitution(ball, contact_z: float, v_in: float) -> float:
+    """The restitution of a ball's first bounce, from the apex of its rebound (or, on a bouncy surface, a parabola fit)."""
+    b = ball.bounces[0]
+    end = ball.bounces[1].time if len(ball.bounces) > 1 else np.inf
+    rise = ball.positions[(ball.times > b.time) & (ball.times < end), 2].max() - contact_z
+    return math.sqrt(2 * G * max(rise, 0.0)) / v_in
+
+
+SPEEDS = (1.0, 2.0, 4.0, 6.0, 8.0)  # m/s, normal impact speeds of the scene's throws span about 1-8
+
+
+@pytest.mark.parametrize("speed", SPEEDS)
+def test_restitution_of_a_vertical_drop_on_the_table(drake_sim, speed):
     sim = drake_sim
     cfg = sim.sim_config
-    v_ref = cfg.restitution_speed
     z_contact = cfg.table_top + cfg.ball_radius
-    height = 0.1
-    v0 = math.sqrt(v_ref**2 - 2 * G * height)  # reaches the table at exactly v_ref
-    ball = drop(sim, [1.0, 2.0, z_contact + height], [0.0, 0.0, -v0], sim.cup_position(cfg.cup_range[1]), 0.6)
+    height = 0.02
+    v0 = math.sqrt(speed**2 - 2 * G * height)  # reaches the table at exactly `speed`
+    ball = drop(sim, [1.0, 2.0, z_contact + height], [0.0, 0.0, -v0], sim.cup_position(cfg.cup_range[1]), 2.0)
     assert not ball.solver_failed
-    assert len(ball.bounces) == 1 and ball.bounces[0].body == "table"
     b = ball.bounces[0]
-    assert b.time == pytest.approx(height / v_ref * 2 / (1 + v0 / v_ref), abs=2e-3)  # (v0 + v_ref) / 2 * t = h
+    assert b.body == "table"
+    assert b.time == pytest.approx(height / speed * 2 / (1 + v0 / speed), abs=2e-3)  # (v0 + speed) / 2 * t = h
     assert b.position[2] == pytest.approx(z_contact, abs=2e-3)
-    # the rebound: a parabola from 5 ms after contact to before the apex
-    sel = (ball.times > b.time + 0.005) & (ball.times < b.time + 0.3)
+    # the rebound: a parabola from 2 ms after contact until the next bounce
+    end = ball.bounces[1].time if len(ball.bounces) > 1 else b.time + 0.3
+    sel = (ball.times > b.time + 0.002) & (ball.times < end - 0.002)
     ts, zs = ball.times[sel], ball.positions[sel, 2]
     c = np.polyfit(ts, zs, 2)
     assert 2 * c[0] == pytest.approx(-G, abs=0.05)
     vz, z = 2 * c[0] * ts[0] + c[1], np.polyval(c, ts[0])
-    v_out = math.sqrt(vz**2 + 2 * G * (z - z_contact))  # speed when leaving the contact height
-    e = v_out / v_ref
-    assert e == pytest.approx(cfg.table.restitution, abs=0.01), f"restitution {e:.3f}"
+    e = math.sqrt(vz**2 + 2 * G * (z - z_contact)) / speed  # speed when leaving the contact height
+    assert e == pytest.approx(cfg.table.restitution, abs=0.005), f"restitution {e:.4f} at {speed} m/s"
     assert np.ptp(ball.positions[:, :2], axis=0).max() < 1e-6  # a vertical drop stays vertical
 
 
+@pytest.mark.parametrize("speed", SPEEDS)
 @pytest.mark.parametrize("surface", ["table", "floor", "cup", "liquid"])
-def test_every_surface_has_its_configured_restitution(drake_sim, empty_cup_sim, surface):
-    """A vertical impact at ``restitution_speed``: the rebound's apex gives the restitution."""
+def test_every_surface_has_its_configured_restitution_at_every_speed(drake_sim, empty_cup_sim, surface, speed):
+    """A vertical impact at 1-8 m/s: the rebound's apex gives the restitution, the configured one at every speed."""
     sim = empty_cup_sim if surface == "cup" else drake_sim
     cfg = sim.sim_config
     cup = sim.cup_position(CUP)
-    v_ref = cfg.restitution_speed
     contact_z = {"table": cfg.table_top, "floor": 0.0, "cup": cup[2],
                  "liquid": cup[2] + cfg.cup_liquid_depth}[surface] + cfg.ball_radius
     xy = {"table": [1.0, 2.0], "floor": [cfg.table_size[0] / 2 + 0.5, 2.0]}.get(surface, cup[:2])
     start = np.array([*xy, contact_z + 0.001])
-    ball = drop(sim, start, [0.0, 0.0, -math.sqrt(v_ref**2 - 2 * G * 0.001)], cup, 0.6)
-    b = ball.bounces[0]
-    assert b.body == {"cup": "cup_bottom", "liquid": "cup_liquid"}.get(surface, surface)
-    end = ball.bounces[1].time if len(ball.bounces) > 1 else np.inf
-    rise = ball.positions[(ball.times > b.time) & (ball.times < end), 2].max() - contact_z
-    e = math.sqrt(2 * G * max(rise, 0.0)) / v_ref
+    ball = drop(sim, start, [0.0, 0.0, -math.sqrt(speed**2 - 2 * G * 0.001)], cup, 2.0)
+    assert ball.bounces[0].body == {"cup": "cup_bottom", "liquid": "cup_liquid"}.get(surface, surface)
+    e = rebound_restitution(ball, contact_z, speed)
     expected = getattr(cfg, surface).restitution
-    assert e == pytest.approx(expected, abs=0.01), f"{surface}: restitution {e:.3f}, configured {expected}"
+    assert e == pytest.approx(expected, abs=0.01), f"{surface}: restitution {e:.3f} at {speed} m/s, configured {expected}"
+
+
+@pytest.mark.parametrize("surface", ["table", "floor", "cup", "liquid"])
+def test_every_surface_has_its_configured_friction(drake_sim, empty_cup_sim, surface):
+    """A ball sliding into a surface: the tangential/normal force ratio is the surface's own mu."""
+    sim = empty_cup_sim if surface == "cup" else drake_sim
+    cfg = sim.sim_config
+    ball_phase = sim.ball
+    material = next(m for gid, m in ball_phase._materials.items()
+                    if ball_phase._geometry_body[gid] == {"cup": "cup_bottom", "liquid": "cup_liquid"}.get(surface, surface))
+    assert material.friction == getattr(cfg, surface).friction
+    # the force element itself: a ball pressed 0.1 mm into a flat surface, sliding at 1 m/s without spin
+    cup = sim.cup_position(CUP)
+    top = {"table": cfg.table_top, "floor": 0.0, "cup": cup[2], "liquid": cup[2] + cfg.cup_liquid_depth}[surface]
+    xy = {"table": [1.0, 2.0], "floor": [cfg.table_size[0] / 2 + 0.5, 2.0], "cup": [0.0, CUP - 0.01]}.get(surface, [0.0, CUP])
+    plant, qctx = ball_phase.plant, ball_phase._query_context
+    ball_phase.cup_joint.set_translation(qctx, CUP)
+    p = np.array([*xy, top + cfg.ball_radius - 1e-4])
+    from pydrake.math import RigidTransform
+
+    plant.SetFreeBodyPose(qctx, ball_phase.ball, RigidTransform(p))
+    query = ball_phase._query_port.Eval(qctx)
+    force, _ = ball_phase.contact.contact_forces(p, np.array([0.0, 1.0, -0.5]), np.zeros(3), query)
+    assert force[2] > 0
+    assert -force[1] / force[2] == pytest.approx(getattr(cfg, surface).friction, rel=1e-9)
 
 
 def test_drop_on_table_logs_a_table_bounce(drake_sim):
@@ -340,7 +373,7 @@ def test_drop_into_the_filled_cup_lands_on_the_liquid(drake_sim):
 @pytest.mark.parametrize("speed", [1.0, 4.0, 7.0])
 @pytest.mark.parametrize("sideways", [0.0, 2.0])
 def test_the_liquid_stops_the_ball(drake_sim, speed, sideways):
-    """A ball hitting the liquid at 1-7 m/s barely rebounds (< 4 mm: restitution < 0.07) and stays in the cup."""
+    """A ball hitting the liquid at 1-7 m/s barely rebounds (restitution 0.05: < 7 mm at 7 m/s) and stays in the cup."""
     sim = drake_sim
     cfg = sim.sim_config
     cup = sim.cup_position(CUP)
@@ -351,7 +384,7 @@ def test_the_liquid_stops_the_ball(drake_sim, speed, sideways):
     after = ball.times >= ball.bounces[0].time
     first_wall = next((b.time for b in ball.bounces if b.body == "cup_wall"), np.inf)
     rebound = ball.positions[after & (ball.times < first_wall), 2] - cup[2] - surface
-    assert rebound.max() < 0.004, f"rebound {rebound.max() * 1000:.1f} mm"
+    assert rebound.max() < (0.06 * speed) ** 2 / (2 * G), f"rebound {rebound.max() * 1000:.1f} mm"
     assert ball.in_cup
 
 
@@ -377,9 +410,9 @@ def test_the_liquid_stays_inside_the_cup_wall(drake_sim, height):
     cup = sim.cup_position(CUP)
     outer = sim.cup.radius_at(np.asarray(height)).item() + cfg.cup_wall_thickness
     ball = cup + [0.0, -(outer + cfg.ball_radius - 0.0005), height]  # 0.5 mm into the wall's outer face
-    assert sim.ball._body_of_contact(ball, cup) == "cup_wall"
+    assert set(sim.ball.touching(ball, cup)) == {"cup_wall"}  # (neighbouring panels overlap)
     inside = cup + [0.0, 0.0, cfg.cup_liquid_depth + cfg.ball_radius - 0.0005]
-    assert sim.ball._body_of_contact(inside, cup) == "cup_liquid"
+    assert sim.ball.touching(inside, cup)[0] == "cup_liquid"
 
 
 @pytest.mark.parametrize("depth", [-0.01, 0.09])
@@ -524,3 +557,42 @@ def test_known_good_throw_succeeds(drake_sim, throw):
     assert r.status in ("ok", "joint_limit")
     assert r.success, f"known-good throw at {throw['cup_distance']} m missed: {r.summary()}"
     assert r.reward > 0.9, f"known-good throw at {throw['cup_distance']} m: reward {r.reward:.4f}"
+
+
+@pytest.fixture(scope="module")
+def drake_only_sim():
+    """Every contact integrated by Drake with the compliant law: air drag on, made negligible."""
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    return DrakeWamSimulator(air_drag=True, drag_coefficient=1e-12)
+
+
+@pytest.mark.parametrize("v_in, w_in", [([0.0, 2.0, -5.0], [0.0, 0.0, 0.0]),  # slides, then rolls off
+                                        ([0.0, 3.0, -2.0], [-40.0, 0.0, 0.0]),  # backspin: slides all through
+                                        ([1.0, 1.0, -7.0], [0.0, 30.0, 10.0])])
+def test_closed_form_table_impact_equals_drakes_compliant_contact(drake_sim, drake_only_sim, v_in, w_in):
+    """The table's closed-form impact is the short-contact limit of the compliant law Drake integrates."""
+    cfg = drake_sim.sim_config
+    start = np.array([0.0, 2.0, cfg.table_top + cfg.ball_radius + 0.002])
+    v_in, w_in = np.array(v_in), np.array(w_in)
+    analytic, _ = drake_sim.ball.impact(v_in, w_in, cfg.table)
+    ball = drake_only_sim.ball.run(0.0, start, v_in, w_in, drake_sim.cup_position(CUP), 0.05)
+    assert ball.bounces[0].body == "table"
+    after = (ball.times > ball.bounces[0].time + 0.003) & (ball.times < ball.bounces[0].time + 0.02)
+    t, p = ball.times[after], ball.positions[after]
+    v_out = np.polyfit(t, p, 2)[1] + 2 * np.polyfit(t, p, 2)[0] * t[0]  # (3,) velocity at t[0]
+    np.testing.assert_allclose(v_out[:2], analytic[:2], atol=0.03 * np.linalg.norm(v_in))
+    expected_vz = analytic[2] - G * (t[0] - ball.bounces[0].time)
+    assert v_out[2] == pytest.approx(expected_vz, abs=0.03 * abs(v_in[2]))
+
+
+def test_a_bounce_is_named_where_the_ball_touches_not_at_the_middle_of_its_run(drake_sim):
+    """A ball settling on the liquid makes micrometre hops that merge into one contact run; its middle step may be
+    in the air, and the bounce was then named 'other' (a table-then-cup throw scored as a failure)."""
+    sim = drake_sim
+    cfg = sim.sim_config
+    cup = sim.cup_position(CUP)
+    touching = cup + [0.0, 0.0, cfg.cup_liquid_depth + cfg.ball_radius - 1e-5]
+    in_air = touching + [0.0, 0.0, 2e-4]
+    assert sim.ball._body_of_contact(np.array([touching, in_air, in_air]), cup) == "cup_liquid"
+    assert sim.ball._body_of_contact(np.array([in_air, in_air]), cup) == "other"

@@ -1,12 +1,14 @@
 """Phase 2: the free ball flies, bounces on the table and lands in (or misses) the cup.
 
 A *continuous* ``MultibodyPlant`` (``time_step = 0``) with ``SceneGraph``
-holds the ball (a free sphere), the table, the cup and the floor, with point
-contact and Hunt-Crossley dissipation, integrated by Drake's error-controlled
-RK3.  A continuous plant gives textbook Hunt-Crossley bounces, so the
-dissipation from ``contact.dissipation_for(e, v_ref)`` gives the configured
-restitution ``e`` at the impact speed ``v_ref`` (a discrete plant at a 1 ms
-step loses most of the bounce energy whatever the solver).
+holds the ball (a free sphere), the table, the cup and the floor, integrated
+by Drake's error-controlled RK3 (a discrete plant at a 1 ms step loses most
+of the bounce energy whatever the solver).  The contact forces come from
+``contact_force.BallContactForce``: a linear spring-dashpot on SceneGraph's
+signed distances, whose restitution is the configured one at every impact
+speed (``contact.py`` says why not Drake's Hunt-Crossley point contact), and
+Coulomb friction with each surface's own coefficient (Drake's point contact
+would combine it with the ball's).
 
 The cup stands on a prismatic joint along ``y`` whose position is set per
 rollout, so one diagram serves every cup position; it has a mass of 1000 kg,
@@ -16,7 +18,7 @@ so a 2.7 g ball moves it by less than 2e-5 m/s (no measurable effect).
 ~20 us (the contact queries), and the error-controlled integrator needs a
 step of at most ``max_step`` in flight so as not to step through the 3 mm cup
 wall; a 2 s flight would cost ~50 ms.  Far from every surface the ball is a
-projectile (no drag is modelled), whose exact solution is a parabola, which
+projectile (without ``air_drag``), whose exact solution is a parabola, which
 RK3 would reproduce to rounding error.  So the flight is advanced in closed
 form until the ball comes within ``zone_margin`` (1 cm) of a surface's
 bounding shape (table box, floor, cup cylinder), found by sampling the
@@ -31,7 +33,10 @@ step times; in flight the only acceleration is gravity, which RK3 integrates
 exactly, so a step whose velocity change differs from ``g dt`` by more than
 1 m/s^2 dt (and 1e-4 m/s) is in contact.  Each run of contact steps that
 follows at least 2 ms of flight is one bounce, timed and placed at its first
-contact step, and named by a SceneGraph penetration query in its middle.
+contact step, and named by the geometry the ball touches at the first of its
+steps where it touches one (a ball settling on the liquid makes hops of a few
+micrometres that merge into one run: its middle step may be in the air).
+With ``air_drag`` the flight is no parabola, and Drake integrates all of it.
 """
 
 from __future__ import annotations
@@ -40,11 +45,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.geometry import AddContactMaterial, CollisionFilterDeclaration, GeometrySet, Box, Cylinder, ProximityProperties, Sphere
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Box, Cylinder, ProximityProperties, Sphere
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialVelocity
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, ContactModel, CoulombFriction
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, ContactModel
 from pydrake.multibody.tree import FixedOffsetFrame, PrismaticJoint, SpatialInertia, UnitInertia
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator as DrakeSimulator
 from pydrake.systems.framework import DiagramBuilder
@@ -54,7 +59,8 @@ from beerpong_core.rollout import Bounce
 
 from .arm_phase import GRAVITY
 from .config import DrakeSimConfig, SurfaceConfig
-from .contact import dissipation_for
+from .contact import damping_for
+from .contact_force import BallContactForce, Material
 
 __all__ = ["BallPhase", "BallResult"]
 
@@ -63,6 +69,7 @@ CONTACT_DV = 1e-4  # m/s: ... and a non-gravitational velocity change above this
 SCAN_STEP = 0.0005  # s, sampling of the closed-form flight when looking for the next zone
 MIN_FLIGHT = 0.002  # s of flight that separates two bounces
 REWARD_WINDOW_AFTER = 0.004  # s the reward looks past the second bounce (beerpong_core.reward)
+REST_SPEED = 0.05  # m/s: a ball leaving the table or floor slower than this is taken to rest or roll there
 
 
 @dataclass
@@ -89,15 +96,22 @@ class BallPhase:
         plant.set_contact_model(ContactModel.kPoint)
         plant.set_stiction_tolerance(config.stiction_tolerance)
         self.plant, self.scene_graph = plant, scene_graph
-        self._geometry_body: dict = {}
+        self._geometry_body: dict = {}  # GeometryId -> body name of every surface
+        self._materials: dict = {}  # GeometryId -> Material
         self._add_ball()
         self._add_table_and_floor()
         self._add_cup()
         plant.Finalize()
-        # only the ball collides: the cup (a body on its slider) must not touch the table or the floor
-        others = [gid for gid, body in self._geometry_body.items()]
+        # Drake computes no contact at all: the force element below applies the ball's (the cup, a body on its
+        # slider, must not touch the table or the floor either)
         scene_graph.collision_filter_manager().Apply(
-            CollisionFilterDeclaration().ExcludeWithin(GeometrySet(others)))
+            CollisionFilterDeclaration().ExcludeWithin(GeometrySet([*self._geometry_body, self._ball_geometry])))
+        drag = 0.5 * config.air_density * config.drag_coefficient * math.pi * config.ball_radius**2 if config.air_drag else 0.0
+        self.contact = builder.AddSystem(BallContactForce(plant, self.ball, self._materials, config.ball_radius,
+                                                          config.stiction_tolerance, drag))
+        builder.Connect(plant.get_state_output_port(), self.contact.state_input())
+        builder.Connect(scene_graph.get_query_output_port(), self.contact.query_input())
+        builder.Connect(self.contact.get_output_port(), plant.get_applied_spatial_force_input_port())
         self.diagram = builder.Build()
         self.simulator = DrakeSimulator(self.diagram)
         self.integrator = ResetIntegratorFromFlags(self.simulator, "runge_kutta3", config.max_step)
@@ -109,30 +123,22 @@ class BallPhase:
         self._query_context = plant.GetMyMutableContextFromRoot(self._query_root)
 
     # ------------------------------------------------------------------ scene
-    def _dissipation(self, surface: SurfaceConfig) -> float:
-        """Per-geometry dissipation so that the ball-surface pair has the configured restitution.
-
-        Drake combines two point-contact dissipations weighted by the other
-        geometry's stiffness; with equal stiffness the pair's dissipation is
-        the mean of both.
-        """
-        pair = dissipation_for(surface.restitution, self.config.restitution_speed)
-        return max(0.0, 2.0 * pair - self._ball_dissipation)
-
-    def _props(self, dissipation: float, friction: float) -> ProximityProperties:
-        props = ProximityProperties()
-        AddContactMaterial(dissipation=dissipation, point_stiffness=self.config.contact_stiffness,
-                           friction=CoulombFriction(friction, friction), properties=props)
-        return props
+    def _register(self, body, pose: RigidTransform, shape, name: str, surface: SurfaceConfig, kind: str):
+        """Register a surface's collision geometry (for the distance queries) and its material."""
+        cfg = self.config
+        gid = self.plant.RegisterCollisionGeometry(body, pose, shape, name, ProximityProperties())
+        self._geometry_body[gid] = kind
+        self._materials[gid] = Material(cfg.contact_stiffness,
+                                        damping_for(surface.restitution, cfg.contact_stiffness, cfg.ball_mass),
+                                        surface.friction)
+        return gid
 
     def _add_ball(self) -> None:
         cfg, plant = self.config, self.plant
         inertia = SpatialInertia(cfg.ball_mass, np.zeros(3), UnitInertia.HollowSphere(cfg.ball_radius))
         self.ball = plant.AddRigidBody("ball", inertia)
-        # the ball's own dissipation: the table's pair value, so ball-table gets exactly the table's
-        self._ball_dissipation = dissipation_for(cfg.table.restitution, cfg.restitution_speed)
         gid = plant.RegisterCollisionGeometry(self.ball, RigidTransform(), Sphere(cfg.ball_radius), "ball",
-                                              self._props(self._ball_dissipation, cfg.table.friction))
+                                              ProximityProperties())
         plant.RegisterVisualGeometry(self.ball, RigidTransform(), Sphere(cfg.ball_radius), "ball_visual",
                                      np.array([1.0, 0.55, 0.1, 1.0]))
         self._ball_geometry = gid
@@ -143,14 +149,9 @@ class BallPhase:
         sx, sy = cfg.table_size
         box = Box(sx, sy, cfg.table_thickness)
         pose = RigidTransform([0.0, cfg.table_center_y, cfg.table_top - cfg.table_thickness / 2])
-        gid = plant.RegisterCollisionGeometry(world, pose, box, "table",
-                                              self._props(self._dissipation(cfg.table), cfg.table.friction))
+        self._register(world, pose, box, "table", cfg.table, "table")
         plant.RegisterVisualGeometry(world, pose, box, "table_visual", np.array([0.55, 0.35, 0.2, 1.0]))
-        self._geometry_body[gid] = "table"
-        floor = Box(20.0, 20.0, 1.0)
-        gid = plant.RegisterCollisionGeometry(world, RigidTransform([0.0, 0.0, -0.5]), floor, "floor",
-                                              self._props(self._dissipation(cfg.floor), cfg.floor.friction))
-        self._geometry_body[gid] = "floor"
+        self._register(world, RigidTransform([0.0, 0.0, -0.5]), Box(20.0, 20.0, 1.0), "floor", cfg.floor, "floor")
 
     def _add_cup(self) -> None:
         cfg, plant = self.config, self.plant
@@ -160,13 +161,11 @@ class BallPhase:
         base = RigidTransform([0.0, 0.0, cfg.table_top + cfg.cup_bottom_thickness])
         base_frame = plant.AddFrame(FixedOffsetFrame("cup_base", plant.world_frame(), base))
         self.cup_joint = plant.AddJoint(PrismaticJoint("cup_slider", base_frame, cup_body.body_frame(), [0.0, 1.0, 0.0]))
-        props = self._props(self._dissipation(cfg.cup), cfg.cup.friction)
         colour = np.array([0.85, 0.1, 0.1, 1.0])
         bottom = Cylinder(cfg.cup_bottom_radius + cfg.cup_wall_thickness, cfg.cup_bottom_thickness)
         pose = RigidTransform([0.0, 0.0, -cfg.cup_bottom_thickness / 2])
-        gid = plant.RegisterCollisionGeometry(cup_body, pose, bottom, "cup_bottom", props)
+        self._register(cup_body, pose, bottom, "cup_bottom", cfg.cup, "cup_bottom")
         plant.RegisterVisualGeometry(cup_body, pose, bottom, "cup_bottom_visual", colour)
-        self._geometry_body[gid] = "cup_bottom"
         rb, rt, h, t = cfg.cup_bottom_radius, cfg.cup_top_radius, cfg.cup_height, cfg.cup_wall_thickness
         n = cfg.cup_segments
         tilt = math.atan2(rt - rb, h)
@@ -180,9 +179,8 @@ class BallPhase:
             rot = RotationMatrix.MakeZRotation(phi) @ RotationMatrix.MakeYRotation(tilt)
             centre = np.array([math.cos(phi), math.sin(phi), 0.0]) * (r_mid + t / 2 / math.cos(tilt)) + [0, 0, h / 2]
             pose = RigidTransform(rot, centre)
-            gid = plant.RegisterCollisionGeometry(cup_body, pose, panel, f"cup_wall_{k}", props)
+            self._register(cup_body, pose, panel, f"cup_wall_{k}", cfg.cup, "cup_wall")
             plant.RegisterVisualGeometry(cup_body, pose, panel, f"cup_wall_visual_{k}", colour)
-            self._geometry_body[gid] = "cup_wall"
         if cfg.cup_liquid_depth > 0.0:
             self._add_liquid(cup_body)
 
@@ -200,20 +198,29 @@ class BallPhase:
         # cone's wall below it; the ring left at the surface (6 mm at 4 cm depth) is far narrower than the ball
         pose = RigidTransform([0.0, 0.0, depth / 2])
         shape = Cylinder(cfg.cup_bottom_radius, depth)
-        props = self._props(self._dissipation(cfg.liquid), cfg.liquid.friction)
-        gid = plant.RegisterCollisionGeometry(cup_body, pose, shape, "cup_liquid", props)
+        self._register(cup_body, pose, shape, "cup_liquid", cfg.liquid, "cup_liquid")
         plant.RegisterVisualGeometry(cup_body, pose, shape, "cup_liquid_visual", np.array([0.95, 0.75, 0.2, 0.8]))
-        self._geometry_body[gid] = "cup_liquid"
 
     # ------------------------------------------------------------------ zones
     def _in_zone(self, p: np.ndarray, cup_position: np.ndarray) -> np.ndarray:
-        """(n,) whether ball centres ``p`` (n, 3) are within ``zone_margin`` of a surface's bounding shape."""
+        """(n,) whether ball centres ``p`` (n, 3) are within ``zone_margin`` of a surface's bounding shape.
+
+        With air drag the flight is not a parabola: every point is "in a zone", and Drake integrates it all.
+        """
         cfg = self.config
+        if cfg.air_drag:
+            return np.ones(p.shape[0], dtype=bool)
         reach = cfg.ball_radius + self.zone_margin
         sx, sy = cfg.table_size
+        # the table's box, less its face where the ball lands in closed form (see _next_plane_hit); the floor
+        # is a plane everywhere: landings on it are closed-form too
+        inset = cfg.ball_radius + self.zone_margin
+        over_face = (np.abs(p[:, 0]) <= sx / 2 - inset) & (np.abs(p[:, 1] - cfg.table_center_y) <= sy / 2 - inset) \
+            & (p[:, 2] >= cfg.table_top)
         table = ((np.abs(p[:, 0]) <= sx / 2 + reach) & (np.abs(p[:, 1] - cfg.table_center_y) <= sy / 2 + reach)
-                 & (p[:, 2] <= cfg.table_top + reach) & (p[:, 2] >= cfg.table_top - cfg.table_thickness - reach))
-        floor = p[:, 2] <= reach
+                 & (p[:, 2] <= cfg.table_top + reach) & (p[:, 2] >= cfg.table_top - cfg.table_thickness - reach)
+                 & ~over_face)
+        floor = np.zeros(p.shape[0], dtype=bool)
         rel = p - cup_position
         cup_r = cfg.cup_top_radius + 2 * cfg.cup_wall_thickness + reach
         cup = (np.hypot(rel[:, 0], rel[:, 1]) <= cup_r) & (rel[:, 2] <= cfg.cup_height + reach)
@@ -262,10 +269,12 @@ class BallPhase:
         rot = RotationMatrix()
         flights: list[tuple[float, float, np.ndarray, np.ndarray]] = []  # closed-form pieces (t_a, t_b, p_a, v_a)
         denses: list = []  # Drake's dense outputs inside zones
-        bounces: list[Bounce] = []
+        impacts: list[Bounce] = []  # bounces on the table's face and the floor, in closed form
         failed = False
         while t < t_end - 1e-12:
-            t_hit = self._next_zone_entry(t, p, v, cup_position, t_end)
+            t_zone = self._next_zone_entry(t, p, v, cup_position, t_end)
+            t_plane, plane = self._next_plane_hit(t, p, v, t_zone)
+            t_hit = min(t_zone, t_plane)
             if t_hit > t:
                 dt = t_hit - t
                 flights.append((t, t_hit, p.copy(), v.copy()))
@@ -275,20 +284,81 @@ class BallPhase:
                 if angle > 0.0:
                     rot = RotationMatrix(AngleAxis(angle, w / np.linalg.norm(w))) @ rot
                 t = t_hit
-                if t >= t_end - 1e-12:
+            if plane is not None:
+                impacts.append(Bounce(time=t, position=p, body=plane))
+                v, w = self.impact(v, w, getattr(self.config, plane))
+                if v[2] < REST_SPEED:  # too slow to leave the surface again: at rest or rolling, decided
+                    v[2] = 0.0
                     break
+                if self._decided(denses, impacts, t, p, v, cup_position):
+                    break
+                continue
+            if t >= t_end - 1e-12:
+                break
             try:
-                t, p, rot, v, w, dense = self._integrate_zone(t, p, rot, v, w, cup_position, t_end, denses)
+                t, p, rot, v, w, dense = self._integrate_zone(t, p, rot, v, w, cup_position, t_end, denses, impacts)
             except RuntimeError:
                 failed = True
                 break
             denses.append(dense)
-            if self._decided(denses, t, p, v, cup_position):
+            if self._decided(denses, impacts, t, p, v, cup_position):
                 break
-        bounces = self._bounces(denses, cup_position)
+        bounces = self._bounces(denses, impacts, cup_position)
         return self._result(t0, t, p, flights, denses, bounces, cup_position, failed)
 
-    def _decided(self, denses: list, t: float, p: np.ndarray, v: np.ndarray, cup_position: np.ndarray) -> bool:
+    # ------------------------------------------------------------- impacts
+    def _next_plane_hit(self, t: float, p: np.ndarray, v: np.ndarray, t_max: float) -> tuple[float, str | None]:
+        """``(time, "table" or "floor")`` of the flight's first landing on the table's face or the floor before ``t_max``.
+
+        The table's face counts where the whole ball is over it (its edges
+        are a zone, integrated by Drake); the landing is the descending root
+        of ``z(t) = top + r``, exact for the parabola.
+        """
+        cfg = self.config
+        r = cfg.ball_radius
+        sx, sy = cfg.table_size
+        for name, height in (("table", cfg.table_top + r), ("floor", r)):
+            gap = p[2] - height
+            if gap < 0.0:
+                continue  # below this plane (under the table): it cannot land on it from here
+            disc = v[2] ** 2 + 2.0 * 9.81 * gap
+            dt = (v[2] + math.sqrt(disc)) / 9.81  # z(dt) = height, descending
+            if t + dt >= t_max:
+                continue
+            x, y = p[0] + v[0] * dt, p[1] + v[1] * dt
+            if name == "table" and not (abs(x) <= sx / 2 - r - self.zone_margin
+                                        and abs(y - cfg.table_center_y) <= sy / 2 - r - self.zone_margin):
+                continue
+            return t + dt, name
+        return math.inf, None
+
+    def impact(self, v: np.ndarray, w: np.ndarray, surface: SurfaceConfig) -> tuple[np.ndarray, np.ndarray]:
+        """The ball's velocity and spin (3,) after an impact on a horizontal surface, in closed form.
+
+        Rigid impact with Coulomb friction (the classical sphere-on-plane
+        model): the normal impulse gives the surface's restitution exactly;
+        the tangential impulse stops the contact point's slip if friction
+        can (``|J_t| <= mu J_n``, the ball leaves rolling), else it is
+        ``mu J_n`` against the slip.  It is the limit of the compliant law
+        of ``contact_force.py`` for a short contact (a test compares the two).
+        """
+        cfg = self.config
+        m, r = cfg.ball_mass, cfg.ball_radius
+        inertia = 2.0 / 3.0 * m * r * r  # a hollow sphere, as the Drake body
+        n = np.array([0.0, 0.0, 1.0])
+        arm = -r * n  # centre -> contact point
+        u = v + np.cross(w, arm)  # contact point velocity
+        j_n = -(1.0 + surface.restitution) * m * v[2]
+        slip = u - u[2] * n
+        j_t = -slip / (1.0 / m + r * r / inertia)  # the impulse that stops the slip
+        limit = surface.friction * j_n
+        size = float(np.linalg.norm(j_t))
+        if size > limit:
+            j_t *= limit / size
+        return v + (j_n * n + j_t) / m, w + np.cross(arm, j_t) / inertia
+
+    def _decided(self, denses: list, impacts: list, t: float, p: np.ndarray, v: np.ndarray,
+                 cup_position: np.ndarray) -> bool:
         """Whether nothing the rollout's record depends on can change any more.
 
         The reward is fixed once the window after the second bounce has
@@ -298,12 +368,12 @@ class BallPhase:
         until the ball has settled (in the cup, or out of reach).  With fewer than two
         bounces, only a ball at rest ends the run early.
         """
-        bounces = self._bounces(denses, cup_position)
+        bounces = self._bounces(denses, impacts, cup_position)
         if len(bounces) < 2 or t < bounces[1].time + REWARD_WINDOW_AFTER:
             return len(bounces) < 2 and self._settled(p, v, cup_position) and float(np.linalg.norm(v)) < 0.05
         return not success_possible(bounces) or self._settled(p, v, cup_position)
 
-    def _integrate_zone(self, t, p, rot, v, w, cup_position, t_end, previous):
+    def _integrate_zone(self, t, p, rot, v, w, cup_position, t_end, previous, impacts):
         """Drake integration from inside a zone until the ball leaves every zone, settles, or the episode ends."""
         cfg = self.config
         self._set_ball(t, p, rot, v, w)
@@ -320,7 +390,7 @@ class BallPhase:
                 p, rot, v, w = self._ball_state()
                 if not self._in_zone(p[None, :], cup_position)[0]:
                     break
-                if self._decided(previous + [integrator.get_dense_output()], self.context.get_time(), p, v,
+                if self._decided(previous + [integrator.get_dense_output()], impacts, self.context.get_time(), p, v,
                                  cup_position):
                     break
         finally:
@@ -353,9 +423,9 @@ class BallPhase:
                 runs.append((int(k), int(k)))
         return times, p, runs
 
-    def _bounces(self, denses: list, cup_position: np.ndarray) -> list[Bounce]:
-        """All bounces in the dense outputs so far, in order."""
-        events: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, first position, middle position)
+    def _bounces(self, denses: list, impacts: list, cup_position: np.ndarray) -> list[Bounce]:
+        """All bounces so far, in order: those in Drake's dense outputs and the closed-form ``impacts``."""
+        events: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, first position, positions of the run)
         last_end = -np.inf
         for dense in denses:
             if dense is None or dense.get_number_of_segments() < 1:
@@ -365,24 +435,30 @@ class BallPhase:
                 if events and times[a] - last_end < MIN_FLIGHT:
                     last_end = times[b + 1]
                     continue  # the same contact, continued across two zone integrations
-                events.append((float(times[a]), p[a], p[(a + b + 1) // 2]))
+                events.append((float(times[a]), p[a], p[a:b + 2]))
                 last_end = times[b + 1]
-        return [Bounce(time=tm, position=pa, body=self._body_of_contact(pm, cup_position)) for tm, pa, pm in events]
+        found = [Bounce(time=tm, position=pa, body=self._body_of_contact(run, cup_position)) for tm, pa, run in events]
+        return sorted(found + list(impacts), key=lambda b: b.time)
 
-    def _body_of_contact(self, p_ball: np.ndarray, cup_position: np.ndarray) -> str:
-        """Name the body the ball touches at position ``p_ball`` with a SceneGraph query."""
+    def touching(self, p_ball: np.ndarray, cup_position: np.ndarray) -> list[str]:
+        """The surfaces a ball centred at ``p_ball`` (3,) touches, nearest first (a SceneGraph distance query)."""
         plant, qctx = self.plant, self._query_context
-        plant.SetFreeBodyPose(qctx, self.ball, RigidTransform(p_ball))
         self.cup_joint.set_translation(qctx, float(cup_position[1]))
-        query = self._query_port.Eval(qctx)
-        best, depth = "other", -1.0
-        for pen in query.ComputePointPairPenetration():
-            other = pen.id_B if pen.id_A == self._ball_geometry else pen.id_A
-            if pen.depth > depth and other in self._geometry_body:
-                best, depth = self._geometry_body[other], pen.depth
-        if best == "cup_wall" and p_ball[2] - cup_position[2] > self.config.cup_height - 0.5 * self.config.ball_radius:
-            best = "cup_rim"
-        return best
+        plant.SetFreeBodyPose(qctx, self.ball, RigidTransform(np.asarray(p_ball, float)))
+        r = self.config.ball_radius
+        hits = self._query_port.Eval(qctx).ComputeSignedDistanceToPoint(np.asarray(p_ball, float), r)
+        return [self._geometry_body[h.id_G] for h in sorted(hits, key=lambda h: h.distance)
+                if h.id_G in self._geometry_body and h.distance < r]
+
+    def _body_of_contact(self, positions: np.ndarray, cup_position: np.ndarray) -> str:
+        """Name the body the ball touches at the first of ``positions`` (m, 3) where it touches one."""
+        for p_ball in positions:
+            touching = self.touching(p_ball, cup_position)
+            if touching:
+                best = touching[0]
+                top = self.config.cup_height - 0.5 * self.config.ball_radius
+                return "cup_rim" if best == "cup_wall" and p_ball[2] - cup_position[2] > top else best
+        return "other"
 
     def _result(self, t0, t_stop, p_final, flights, denses, bounces, cup_position, failed) -> BallResult:
         cfg = self.config

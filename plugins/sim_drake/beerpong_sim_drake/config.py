@@ -19,9 +19,10 @@ __all__ = ["SurfaceConfig", "DrakeSimConfig"]
 class SurfaceConfig:
     """Contact material of one scene surface against the ball.
 
-    ``restitution`` is the coefficient of restitution of a normal impact at
-    ``DrakeSimConfig.restitution_speed``, exactly (``contact.py`` inverts the
-    Hunt-Crossley law); it falls with impact speed and rises at slower ones.
+    ``restitution`` is the coefficient of restitution of a normal impact, the
+    same at every impact speed (``contact.py``: a linear spring-dashpot);
+    ``friction`` the Coulomb coefficient between the ball and this surface,
+    applied as it is (no combination with a coefficient of the ball's).
     """
 
     restitution: float
@@ -32,8 +33,9 @@ class SurfaceConfig:
 class DrakeSimConfig:
     # Revision of the scene's code: raised whenever the physics changes without a field below changing
     # (a geometry fix, a new contact law), so the stored configuration hash tells such scenes apart.
-    # 1: before 2026-12-14 (no field); 2: exact restitution, liquid in the cup.
-    scene_revision: int = 2
+    # 1: before 2026-12-14 (no field); 2: exact restitution, liquid in the cup; 3: speed-independent restitution
+    # (linear spring-dashpot contact), friction as configured, the scene of docs/scene.md "Choosing the scene".
+    scene_revision: int = 3
 
     # --- timing (the paper: 2 s episodes; SL ran at 2 ms, we control at 1 ms)
     episode_duration: float = 2.0  # s
@@ -74,7 +76,11 @@ class DrakeSimConfig:
     release_acceleration: float = 3.0  # m/s^2 = f_release / m_ball (8 mN of grip for the 2.7 g ball)
     # The holder's opening axis: along the palm's swing direction (world +y at q = 0), tilted up by this angle.
     holder_opening_tilt: float = 0.0  # rad
-    air_drag: bool = False  # not modelled (the paper's SL simulator most likely ignored it)
+    # Quadratic air drag on the free ball, F = -1/2 rho C_d pi r^2 |v| v (off: the paper's SL simulator most
+    # likely had none).  On, the whole flight is integrated by Drake (no closed-form parabola): slower.
+    air_drag: bool = False
+    air_density: float = 1.2  # kg/m^3, air at 20 C
+    drag_coefficient: float = 0.47  # a smooth sphere at Reynolds numbers 1e4-1e5 (a 40 mm ball at 4-40 m/s)
 
     # --- scene: table, cup, floor (wam-facts: fancy_gym's beerpong table and 16 oz cups)
     table_top: float = 0.80  # m, height of the table surface
@@ -93,16 +99,15 @@ class DrakeSimConfig:
     cup_range: tuple[float, float] = (2.0, 3.7)  # m, cup distances (along y) the scene supports
     default_cup: float = 2.8  # m
 
-    # --- contact (continuous plant, point contact, Hunt-Crossley)
-    restitution_speed: float = 4.0  # m/s, impact speed at which the restitutions below hold
-    contact_stiffness: float = 1.0e5  # N/m, point-contact stiffness of every surface
+    # --- contact (continuous plant, linear spring-dashpot on SceneGraph's signed distances: contact_force.py)
+    contact_stiffness: float = 1.0e5  # N/m, normal stiffness of every surface
     table: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.88, friction=0.25))
     cup: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.30, friction=0.4))
     floor: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.70, friction=0.5))
-    # the liquid's surface (used when cup_liquid_depth > 0): a ball hitting it at 4 m/s keeps 5 % of its
+    # the liquid's surface (used when cup_liquid_depth > 0): a ball hitting it keeps 5 % of its
     # normal speed, and friction 1 stands in for the liquid's drag on a sliding ball (docs/scene.md)
     liquid: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.05, friction=1.0))
-    stiction_tolerance: float = 0.1  # m/s, regularised Coulomb friction (0.01 costs 1.5x the time for the same bounce)
+    stiction_tolerance: float = 0.1  # m/s, slip speed below which Coulomb friction is regularised
     integrator_accuracy: float = 1.0e-3
     max_step: float = 0.001  # s, the ball can move at most a few mm per step: no tunnelling through the 3 mm cup wall
 
@@ -128,7 +133,12 @@ class DrakeSimConfig:
             if not 0.0 < surface.restitution <= 1.0 or not surface.friction >= 0.0:
                 raise ConfigError(f"{name}: restitution {surface.restitution} and friction {surface.friction} "
                                   "are not a contact material",
-                                  "use a restitution in (0, 1] (Hunt-Crossley never reaches 0) and a friction >= 0")
+                                  "use a restitution in (0, 1] (a dashpot never stops a ball dead) and a friction >= 0")
+        for name in ("contact_stiffness", "stiction_tolerance", "air_density", "drag_coefficient", "ball_mass",
+                     "ball_radius"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a positive number, got {value!r}", f"set {name} > 0")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

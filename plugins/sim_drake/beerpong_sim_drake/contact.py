@@ -1,27 +1,26 @@
-"""Hunt-Crossley point contact: the dissipation that gives a chosen coefficient of restitution.
+"""The ball's contact law: a linear spring-dashpot, whose restitution does not depend on impact speed.
 
-Drake's point contact pushes with ``f = k x (1 + d x')`` while that is
-positive (``x`` penetration, ``x'`` its rate, ``k`` stiffness, ``d``
-dissipation).  For a ball of mass ``m`` hitting at speed ``v`` the scaled
-motion ``X'' = -X (1 + alpha X')`` depends only on ``alpha = d v``, so the
-restitution is a function ``e(alpha)`` alone.  With ``V = X'``, the equation
-reads ``X dX = -V dV / (1 + alpha V)``; integrating it over the approach
-(``V: 1 -> 0``) and the rebound (``V: 0 -> -e``), both between ``X = 0`` and
-the deepest penetration, gives the closed form::
+Normal force on the ball, with penetration ``x`` and its rate ``x'``::
 
-    g(alpha) = g(-alpha e),   g(u) = u - ln(1 + u),
+    f = max(0, k x + c x'),     c = 2 zeta sqrt(k m)
 
-which this module solves with scipy's ``brentq``.  The first-order rule
-``e ~ 1 - 2/3 alpha`` that the scene used before 2026-12-14 holds only for
-small ``alpha``: for the cup's 0.3 at 4 m/s it gave ``alpha = 1.05``, whose
-true restitution is 0.58 (``tests/test_contact.py`` checks the closed form
-against a direct integration; ``tests/test_sim_drake.py`` measures every
-surface's rebound in the simulator).  Restitution rises at slower impacts
-(``alpha`` is proportional to ``v``) and reaches 0 only as ``alpha`` grows
-without bound, so 0 is not a reachable value.
+(``k`` stiffness, ``m`` the ball's mass, ``zeta`` the damping ratio).  The
+equation is linear in ``x``, so an impact at speed ``v`` is the impact at
+speed 1 scaled by ``v``: the coefficient of restitution is a function of
+``zeta`` alone, the same at 1 m/s and at 8 m/s.  With the scaled time
+``s = t sqrt(k / m)`` the contact ends when the force reaches zero (the ball
+then leaves while still slightly pressed in, moving outward), which gives the
+closed forms of :func:`restitution_of` (underdamped, critically damped and
+overdamped; Schwager and Poeschel, Phys. Rev. E 2008, derive the underdamped
+one).  :func:`damping_ratio_for` inverts it with scipy's ``brentq``.
 
-Written here rather than taken from a library: Drake exposes the force law
-but not its inverse, and the closed form is three lines.
+Why not Drake's own point contact: it is Hunt-Crossley, ``f = k x (1 + d
+x')``, whose restitution is a function of ``d v``: a surface configured to
+0.88 at 4 m/s gave 0.95 at 1.5 m/s and 0.81 at 7 m/s.  A ping-pong ball's
+restitution on a table varies far less over that range, and a learner's data
+should not depend on a contact-model artefact.  The law is three lines; the
+force element that applies it (``contact_force.py``) uses Drake's SceneGraph
+for the geometry and Drake's integrator for the motion.
 """
 
 from __future__ import annotations
@@ -30,46 +29,42 @@ import math
 
 from scipy.optimize import brentq
 
-__all__ = ["dissipation_for", "restitution_of"]
+__all__ = ["restitution_of", "damping_ratio_for", "damping_for"]
 
 
-def _g(u: float) -> float:
-    return u - math.log1p(u)
-
-
-# The rebound's side of the equation in s = -ln(1 - alpha e) > 0: g(-alpha e) = s - (1 - exp(-s)).
-# Solving for s rather than e keeps the root resolvable when alpha e is within rounding of 1 (e << 1).
-def _rebound(s: float) -> float:
-    return s + math.expm1(-s)
-
-
-def restitution_of(alpha: float) -> float:
-    """The restitution of a Hunt-Crossley impact with ``alpha = d v >= 0``."""
-    if not alpha >= 0.0:
-        raise ValueError(f"alpha = d v must be >= 0, got {alpha}")
-    if alpha == 0.0:
+def restitution_of(zeta: float) -> float:
+    """The restitution of a linear spring-dashpot impact with damping ratio ``zeta >= 0``."""
+    z = float(zeta)
+    if not z >= 0.0:
+        raise ValueError(f"damping ratio must be >= 0, got {zeta}")
+    if z == 0.0:
         return 1.0
-    target = _g(alpha)
-    # _rebound rises from 0 to infinity, and _rebound(target + 1) > target
-    s = brentq(lambda s: _rebound(s) - target, 0.0, target + 1.0, xtol=1e-15, rtol=1e-14)
-    return -math.expm1(-s) / alpha
+    if z < 1.0:  # force = exp(-z s) [2 z cos(w s) + (1 - 2 z^2) sin(w s) / w]: its first zero
+        w = math.sqrt(1.0 - z * z)
+        s = (0.5 * math.pi + math.atan2((1.0 - 2.0 * z * z) / w, 2.0 * z)) / w
+        return -math.exp(-z * s) * (math.cos(w * s) - z / w * math.sin(w * s))
+    if z == 1.0:  # force = (2 - s) exp(-s)
+        return math.exp(-2.0)
+    w = math.sqrt(z * z - 1.0)  # overdamped: tanh(w s) = 2 z w / (2 z^2 - 1)
+    s = math.atanh(2.0 * z * w / (2.0 * z * z - 1.0)) / w
+    return -math.exp(-z * s) * (math.cosh(w * s) - z / w * math.sinh(w * s))
 
 
-def dissipation_for(restitution: float, speed: float) -> float:
-    """Dissipation ``d`` (s/m) whose impact at ``speed`` (m/s) has the given restitution, 0 < e <= 1."""
+def damping_ratio_for(restitution: float) -> float:
+    """The damping ratio whose impacts have the given restitution, 0 < e <= 1 (at every speed)."""
     e = float(restitution)
     if not 0.0 < e <= 1.0:
         raise ValueError(f"restitution must be in (0, 1], got {restitution}")
-    if not speed > 0.0:
-        raise ValueError(f"speed must be positive, got {speed}")
     if e == 1.0:
         return 0.0
+    hi = 1.0
+    while restitution_of(hi) > e:  # restitution falls monotonically with zeta, towards 0
+        hi *= 2.0
+    return brentq(lambda z: restitution_of(z) - e, 0.0, hi, xtol=1e-14, rtol=1e-13)
 
-    def h(s: float) -> float:  # > 0 for small s (e < 1), < 0 beyond 1/e + 1 (g(alpha) < alpha <= 1/e)
-        return _g(-math.expm1(-s) / e) - _rebound(s)
 
-    lo, hi = 1e-8, 1.0 / e + 2.0
-    if h(lo) <= 0.0:  # e so close to 1 that alpha < ~1e-8: the first-order rule is exact there
-        return 1.5 * (1.0 - e) / speed
-    s = brentq(h, lo, hi, xtol=1e-15, rtol=1e-14)
-    return -math.expm1(-s) / e / speed
+def damping_for(restitution: float, stiffness: float, mass: float) -> float:
+    """The dashpot constant ``c`` (N s/m) that gives a ball of ``mass`` the restitution on a surface of ``stiffness``."""
+    if not (stiffness > 0.0 and mass > 0.0):
+        raise ValueError(f"stiffness and mass must be positive, got {stiffness}, {mass}")
+    return 2.0 * damping_ratio_for(restitution) * math.sqrt(stiffness * mass)
