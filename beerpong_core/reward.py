@@ -3,22 +3,35 @@
 ``reward(...)`` needs the sampled ball trajectory and the list of bounces;
 it does not care how they were produced.
 
-How the formula applies to each case (the paper counts "bounces" without
-saying on what; we count every contact of the ball with a scene body after
-release: table, cup bottom, cup wall, cup rim, the liquid in the cup, floor):
+Which bounces count (``bounces``).  The paper stores "the positions of all
+bounces on the table" and scores the second; a ball that lands in the cup
+after one table bounce meets the cup's bottom at the table's height, so its
+second "bounce" is in the cup.  Our reading, the default ``"table_first"``:
+the first contact must be the table (the game's rule: the ball bounces once
+on the table before the cup), and the second contact, on whatever body
+(table, cup bottom, wall, rim, the liquid, floor), is the second bounce.  A
+throw whose first contact is anything else (straight into the cup, the cup's
+outside wall first, the floor) breaks the rule and gets reward 0.
+``"every_contact"`` (the reading before beerpong 0.2) counts the second
+contact whatever the first was, so a throw straight into the cup scores
+0.95-0.96, as high as a success.
+
+How the formula applies to each case:
 
 * **No bounce, one bounce**: reward 0 (the paper: "if only one bounce
   occurred, the reward is set to 0"); ``delta`` and the distances are NaN.
+* **First contact not the table** (``"table_first"``): reward 0, ``delta``
+  and the distances NaN.
 * **Two or more bounces**: the ball positions from ``window_before`` (20 ms,
   the paper's 10 SL steps of 2 ms) before to ``window_after`` (4 ms, 2 steps)
   after the second bounce are searched for the nearest approach to the cup's
   bottom, middle and top centre points; ``delta = d_b^2 + 0.1 d_m^2 + 0.1
   d_t^2`` and ``reward = exp(-10 delta)``.
-* **A throw straight into the cup**: into an empty cup it bounces first on
+* **A throw straight into the cup**: reward 0 by default (first contact not
+  the table); with ``"every_contact"``, into an empty cup it bounces first on
   the bottom or inner wall and the second bounce is inside the cup too, so
-  the reward is high; a throw that comes straight down on the liquid of a
-  filled cup stops there: one bounce, reward 0.  Neither is a
-  *success* (the game needs exactly one table bounce first).
+  the reward is high.  Never a *success* (the game needs exactly one table
+  bounce first).
 * **Second bounce on the cup rim or the outside wall**: the distances are
   those of the ball near the rim, so the reward is moderate (delta of the
   order of the cup's half-height squared); this is the discontinuity the
@@ -43,7 +56,10 @@ import numpy as np
 
 from .rollout import Bounce
 
-__all__ = ["CupGeometry", "RewardTerms", "paper_reward", "is_success", "success_possible"]
+__all__ = ["CupGeometry", "RewardTerms", "paper_reward", "is_success", "success_possible", "BOUNCE_READINGS"]
+
+#: The readings of "the second bounce" that :func:`paper_reward` implements (see the module docstring).
+BOUNCE_READINGS = ("table_first", "every_contact")
 
 
 @dataclass(frozen=True)
@@ -93,13 +109,17 @@ def paper_reward(
     cup: CupGeometry,
     window_before: float = 0.020,
     window_after: float = 0.004,
+    bounce_reading: str = "table_first",
 ) -> RewardTerms:
     """The paper's reward from a sampled ball trajectory.
 
     ``times`` (n,) s and ``positions`` (n, 3) m: the ball centre, sampled at
-    least every millisecond around the second bounce.
+    least every millisecond around the second bounce.  ``bounce_reading``:
+    one of :data:`BOUNCE_READINGS`.
     """
-    if len(bounces) < 2:
+    if bounce_reading not in BOUNCE_READINGS:
+        raise ValueError(f"unknown bounce_reading {bounce_reading!r}; expected one of {BOUNCE_READINGS}")
+    if len(bounces) < 2 or (bounce_reading == "table_first" and bounces[0].body != "table"):
         return RewardTerms(0.0, math.nan, math.nan, math.nan, math.nan)
     t2 = bounces[1].time
     times = np.asarray(times, dtype=float)

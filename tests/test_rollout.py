@@ -297,3 +297,22 @@ def test_is_success_rules(bodies, in_cup, expected):
 def test_is_success_rejects_table_bounces_after_touching_the_rim(bodies):
     bounces = [B(body, 0.1 * i) for i, body in enumerate(bodies)]
     assert is_success(bounces, True) is False
+
+
+@pytest.mark.parametrize("first", ["cup_bottom", "cup_wall", "cup_rim", "cup_liquid", "floor"])
+def test_a_throw_whose_first_contact_is_not_the_table_scores_zero(first):
+    """The game's rule, by default: a throw straight into the cup (or hitting the cup or floor first) is no throw
+    that bounced once on the table, and must not score like a success."""
+    times, pos, bounces = falling_into_cup(speed=3.0)
+    rule_breaker = [Bounce(bounces[0].time, bounces[0].position, first), bounces[1]]
+    terms = paper_reward(times, pos, rule_breaker, CUP, GEOM)
+    assert terms.reward == 0.0 and math.isnan(terms.delta)
+    # the reading before 0.2 is kept as an option: the second contact counts whatever the first was
+    old = paper_reward(times, pos, rule_breaker, CUP, GEOM, bounce_reading="every_contact")
+    assert old.reward == pytest.approx(paper_reward(times, pos, bounces, CUP, GEOM).reward) and old.reward > 0.99
+
+
+def test_an_unknown_bounce_reading_is_refused():
+    times, pos, bounces = falling_into_cup()
+    with pytest.raises(ValueError, match="bounce_reading"):
+        paper_reward(times, pos, bounces, CUP, GEOM, bounce_reading="table")

@@ -437,7 +437,7 @@ def test_drop_beside_the_table_lands_on_the_floor(drake_sim):
 def test_reward_of_a_miss_follows_the_paper_formula(drake_sim, init_rollouts):
     sim = drake_sim
     cup = sim.cup_position(CUP)
-    misses = [r for r in init_rollouts.values() if r.n_bounces >= 2 and not r.success]
+    misses = [r for r in init_rollouts.values() if r.n_bounces >= 2 and not r.success and r.bounces[0].body == "table"]
     assert len(misses) >= 2, "expected several initial throws to miss with two or more bounces"
     for r in misses:
         assert r.status in ("ok", "joint_limit")
@@ -596,3 +596,25 @@ def test_a_bounce_is_named_where_the_ball_touches_not_at_the_middle_of_its_run(d
     in_air = touching + [0.0, 0.0, 2e-4]
     assert sim.ball._body_of_contact(np.array([touching, in_air, in_air]), cup) == "cup_liquid"
     assert sim.ball._body_of_contact(np.array([in_air, in_air]), cup) == "other"
+
+
+@pytest.fixture(scope="module")
+def drag_sim():
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    return DrakeWamSimulator(air_drag=True)
+
+
+def test_air_drag_decelerates_the_ball_as_configured(drake_sim, drag_sim):
+    """-1/2 rho C_d pi r^2 |v| v: at 4.3 m/s a quarter of g for the 2.7 g, 40 mm ball; off by default."""
+    cfg = drag_sim.sim_config
+    assert drake_sim.sim_config.air_drag is False
+    start, v0 = np.array([0.0, 0.0, 2.5]), np.array([0.0, 4.3, 0.0])
+    ball = drag_sim.ball.run(0.0, start, v0, np.zeros(3), drag_sim.cup_position(CUP), 0.05)
+    t, y = ball.times, ball.positions[:, 1]
+    expected = 0.5 * cfg.air_density * cfg.drag_coefficient * math.pi * cfg.ball_radius**2 * 4.3**2 / cfg.ball_mass
+    assert expected / G == pytest.approx(0.25, abs=0.01)
+    decel = -2 * np.polyfit(t[t < 0.02], y[t < 0.02], 2)[0]
+    assert decel == pytest.approx(expected, rel=0.03)
+    free = drake_sim.ball.run(0.0, start, v0, np.zeros(3), drake_sim.cup_position(CUP), 0.05)
+    assert free.positions[-1, 1] == pytest.approx(4.3 * free.times[-1], abs=1e-9)  # no drag: a parabola

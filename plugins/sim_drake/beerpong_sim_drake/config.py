@@ -99,6 +99,10 @@ class DrakeSimConfig:
     cup_range: tuple[float, float] = (2.0, 3.7)  # m, cup distances (along y) the scene supports
     default_cup: float = 2.8  # m
 
+    # Which contact is the paper's "second bounce" (beerpong_core.reward): "table_first" (the first contact must
+    # be the table, else reward 0) or "every_contact" (the second contact whatever the first; before 0.2).
+    bounce_reading: str = "table_first"
+
     # --- contact (continuous plant, linear spring-dashpot on SceneGraph's signed distances: contact_force.py)
     contact_stiffness: float = 1.0e5  # N/m, normal stiffness of every surface
     table: SurfaceConfig = field(default_factory=lambda: SurfaceConfig(restitution=0.88, friction=0.25))
@@ -120,6 +124,11 @@ class DrakeSimConfig:
             raise ConfigError(
                 f"release_acceleration {self.release_acceleration} m/s^2 is at or below g: with the 'norm' rule "
                 "the ball would leave the holder at rest", "use a threshold above 9.81 m/s^2")
+        from beerpong_core.reward import BOUNCE_READINGS
+
+        if self.bounce_reading not in BOUNCE_READINGS:
+            raise ConfigError(f"unknown bounce_reading {self.bounce_reading!r}",
+                              f"use one of {', '.join(BOUNCE_READINGS)}")
         if self.torque_limit_mode not in ("clip", "fail"):
             raise ConfigError(f"unknown torque_limit_mode {self.torque_limit_mode!r}", "use 'clip' or 'fail'")
         if not self.release_acceleration > 0:

@@ -187,7 +187,8 @@ class DrakeWamSimulator:
                              cup_position, c.episode_duration)
         if ball.solver_failed:
             status = "solver_failed"
-        terms = paper_reward(ball.times, ball.positions, ball.bounces, cup_position, self.cup)
+        terms = paper_reward(ball.times, ball.positions, ball.bounces, cup_position, self.cup,
+                             bounce_reading=c.bounce_reading)
         success = is_success(ball.bounces, ball.in_cup) and status != "solver_failed"
         traj = None
         if record_trajectory:
