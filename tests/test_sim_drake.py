@@ -618,3 +618,16 @@ def test_air_drag_decelerates_the_ball_as_configured(drake_sim, drag_sim):
     assert decel == pytest.approx(expected, rel=0.03)
     free = drake_sim.ball.run(0.0, start, v0, np.zeros(3), drake_sim.cup_position(CUP), 0.05)
     assert free.positions[-1, 1] == pytest.approx(4.3 * free.times[-1], abs=1e-9)  # no drag: a parabola
+
+
+def test_the_arm_has_the_documented_lengths(drake_sim):
+    """Shoulder axis 0.346 m below the (hanging) base, then 0.55 + 0.3 + 0.0609 m (DH d3, d5, d7) to the palm."""
+    arm = drake_sim.arm
+    plant = arm.plant
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, np.zeros(plant.num_positions()))
+    base = drake_sim.sim_config.base_height
+    z = {name: plant.GetFrameByName(name).CalcPoseInWorld(ctx).translation()[2]
+         for name in ("shoulder_pitch_link", "palm_link")}
+    assert base - z["shoulder_pitch_link"] == pytest.approx(0.346, abs=1e-9)
+    assert z["shoulder_pitch_link"] - z["palm_link"] == pytest.approx(0.55 + 0.3 + 0.0609, abs=1e-9)

@@ -5,8 +5,9 @@ Sources (see ``docs/scene.md``):
 * Kinematics: the standard DH parameters of the WAM (dqrobotics ``robot_dh/WAM.h``:
   d = [0, 0, 0.55, 0, 0.3, 0, 0.0609] m, a = [0, 0, 0.045, -0.045, 0, 0, 0] m).
   The link frames below follow the same chain as the MuJoCo model of fancy_gym
-  (shoulder axis 0.346 m above the base, upper arm 0.505 + 0.045 m, forearm
-  0.3 m, palm 0.06 m), which agrees with the DH parameters.
+  (shoulder axis 0.16 + 0.186 = 0.346 m above the base, upper arm 0.505 +
+  0.045 m, forearm 0.3 m); the palm is the DH table's 0.0609 m (fancy_gym
+  rounds it to 0.06).  A test checks these lengths on the built plant.
 * Masses, centres of mass and inertia tensors (principal axes given as a
   quaternion ``w x y z`` and diagonal inertia) of every link: the WAM manual's
   mass-properties appendix as carried by fancy_gym's MuJoCo model; masses agree
@@ -66,7 +67,7 @@ LINKS = (
          (0.496481, 0.503509, -0.503703, 0.496255), 27.5544, (0.432537, 0.318732, 0.219528), 0.0),
     Link("shoulder_yaw_link", (0, 0, 0.16), (_H, 0, 0, -_H), (-0.00443422, -0.00066489, -0.12189),
          (0.999995, 0.000984795, 0.00270132, 0.00136071), 10.7677, (0.507411, 0.462983, 0.113271), 0.0),
-    Link("shoulder_pitch_link", (0, 0, 0.184), (_H, -_H, 0, 0), (-0.00236983, -0.0154211, 0.0310561),
+    Link("shoulder_pitch_link", (0, 0, 0.186), (_H, -_H, 0, 0), (-0.00236983, -0.0154211, 0.0310561),
          (0.961781, -0.272983, 0.0167269, 0.0133385), 3.87494, (0.0214207, 0.0167101, 0.0126465), 0.0),
     Link("upper_arm_link", (0, -0.505, 0), (_H, _H, 0, 0), (-0.0382586, 3.309e-05, -0.207508),
          (0.705455, 0.0381914, 0.0383402, 0.706686), 1.80228, (0.0665697, 0.0634285, 0.00622701), 0.505),
@@ -76,7 +77,7 @@ LINKS = (
          (0.708528, -0.000120667, 0.000107481, 0.705683), 0.12376, (0.0112011, 0.0111887, 7.58188e-05), 0.3),
     Link("wrist_pitch_link", (0, 0, 0.3), (_H, -_H, 0, 0), (-0.00012262, -0.0246834, -0.0170319),
          (0.994687, -0.102891, 0.000824211, -0.00336105), 0.417974, (0.000555166, 0.000463174, 0.00023407), 0.0),
-    Link("palm_link", (0, -0.06, 0), (_H, _H, 0, 0), (-7.974e-05, -0.00323552, -0.00016313),
+    Link("palm_link", (0, -0.0609, 0), (_H, _H, 0, 0), (-7.974e-05, -0.00323552, -0.00016313),
          (0.594752, 0.382453, 0.382453, 0.594752), 0.0686475, (7.408e-05, 3.81466e-05, 3.76434e-05), 0.0),
 )
 
