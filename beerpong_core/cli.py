@@ -354,7 +354,11 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
         first = summary["first_success"]
         click.echo(f"{summary['rollouts']} rollouts, {summary['updates']} updates in {summary['seconds']:.1f} s"
                    f"{' (interrupted)' if result.interrupted else ''}")
-        click.echo(f"first success: {'rollout ' + str(first) if first else 'none'}; successes: {summary['successes']}")
+        click.echo(f"first success: {'rollout ' + str(first) if first else 'none'}; successes: {summary['successes']}"
+                   f" ({summary['safe_successes']} within every joint and torque limit)")
+        if summary["saturated"]:
+            click.echo(f"torque: {summary['saturated']} of {summary['rollouts']} throws asked a motor for more than "
+                       "its limit before release (clipped; see docs/scene.md, 'Torque limits')")
         click.echo(f"best reward {summary['best_reward']:.4f}; mean reward of the last 10: {summary['final_mean_reward']:.4f}")
         click.echo(f"stored in {out_path} ({run_id})")
     if result.interrupted:

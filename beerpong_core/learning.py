@@ -45,6 +45,8 @@ class LearnResult:
             "rollouts": len(self.rollouts),
             "updates": self.n_updates,
             "successes": int(sum(r.success for r in self.rollouts)),
+            "safe_successes": int(sum(r.success and r.safe for r in self.rollouts)),
+            "saturated": int(sum(r.saturated for r in self.rollouts)),
             "first_success": self.first_success,
             "best_reward": float(rewards.max()) if rewards.size else None,
             "final_mean_reward": float(rewards[-last:].mean()) if rewards.size else None,

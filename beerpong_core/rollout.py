@@ -168,6 +168,17 @@ class Rollout:
         return float(b.position[1]) if b is not None else math.nan
 
     @property
+    def saturated(self) -> bool:
+        """Whether a motor was asked for more than its torque limit before release (False when not measured)."""
+        return self.peak_torque_ratio > 1.0
+
+    @property
+    def safe(self) -> bool:
+        """A throw a real arm can make as asked: status ``ok`` (no joint position or velocity limit hit) and no
+        torque beyond a limit.  The benchmarks count only safe successes."""
+        return self.status == "ok" and not self.saturated
+
+    @property
     def released(self) -> bool:
         return not math.isnan(self.release_time)
 

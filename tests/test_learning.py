@@ -17,6 +17,8 @@ through click's ``CliRunner`` except where a signal has to reach it.
 
 from __future__ import annotations
 
+import math
+
 import json
 import shutil
 import signal
@@ -96,6 +98,11 @@ def test_power_run_writes_a_store_with_its_metadata(power_run):
     assert all(r.status in STATUSES and 0.0 <= r.reward <= 1.0 and r.parameters.shape == (15,) for r in rollouts)
     assert summary["best_reward"] == pytest.approx(max(r.reward for r in rollouts))
     assert summary["successes"] == sum(r.success for r in rollouts)
+    # the stored torque measure is what the summary counts
+    assert all(math.isfinite(r.peak_torque_ratio) and r.peak_torque_ratio > 0 for r in rollouts)
+    assert summary["saturated"] == sum(r.peak_torque_ratio > 1.0 for r in rollouts)
+    assert summary["safe_successes"] == sum(r.success and r.status == "ok" and r.peak_torque_ratio <= 1.0
+                                            for r in rollouts)
     # the first batch explores around the paper's initialisation with seed 0
     theta0 = sim.initial_parameters(np.random.default_rng(0))
     spread = np.array([r.parameters for r in rollouts[:10]]) - theta0

@@ -631,3 +631,20 @@ def test_the_arm_has_the_documented_lengths(drake_sim):
          for name in ("shoulder_pitch_link", "palm_link")}
     assert base - z["shoulder_pitch_link"] == pytest.approx(0.346, abs=1e-9)
     assert z["shoulder_pitch_link"] - z["palm_link"] == pytest.approx(0.55 + 0.3 + 0.0609, abs=1e-9)
+
+
+def test_torque_use_is_measured_and_fail_mode_stops_a_saturated_throw(drake_sim, init_rollouts):
+    """Every rollout says how hard the motors were driven; torque_limit_mode='fail' makes a clipped throw a fault."""
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    for r in init_rollouts.values():
+        assert r.peak_torque_ratio > 0 and 0.0 <= r.saturated_time <= r.release_time + 1e-9 or not r.released
+        assert ("torque_saturated" in r.flags) == (r.peak_torque_ratio > 1.0)
+        assert (r.saturated_time > 0) == (r.peak_torque_ratio > 1.0)
+    sim = drake_sim
+    strong = np.concatenate([[1.9, 2.5, 0.0], np.zeros(12)])  # a fast, wide swing: the shoulder saturates
+    clipped = sim.simulate(strong, sim.cup_position(CUP))
+    assert clipped.peak_torque_ratio > 1.0 and clipped.saturated
+    failing = DrakeWamSimulator(torque_limit_mode="fail").simulate(strong, sim.cup_position(CUP))
+    assert failing.status == "joint_limit" and failing.reward == 0.0 and not failing.success and not failing.bounces
+    assert failing.peak_torque_ratio == clipped.peak_torque_ratio and not failing.safe
