@@ -41,7 +41,7 @@ def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) ->
     first = {"k": None, "entry": None, "entries": 0}
 
     def on_rollout(k, r):
-        if r.success and first["k"] is None:
+        if r.success and r.safe and first["k"] is None:  # only a throw a real arm can make counts
             first["k"] = k + 1
         if entered_cup(r):
             first["entries"] += 1

@@ -41,7 +41,7 @@ def one_seed(seed: int, rollouts: int, every: int, warm_start: str | None) -> di
         lr.warm_start(prior)
     scenario = ShiftingScenario(cup_range=sim.cup_range, every=every, seed=seed)
     res = run_learning(sim, lr, scenario, n_rollouts=rollouts)
-    return {"seed": seed, "reward": [r.reward for r in res.rollouts], "success": [bool(r.success) for r in res.rollouts],
+    return {"seed": seed, "reward": [r.reward for r in res.rollouts], "success": [bool(r.success and r.safe) for r in res.rollouts],
             "entered": [entered_cup(r) for r in res.rollouts], "cups": [scenario.cup_distance(k) for k in range(rollouts)]}
 
 

@@ -56,7 +56,7 @@ def run(cup: float, seed: int, budget: int, data: str | None, settings: dict) ->
         if entered_cup(r):
             entries += 1
             first_entry = first_entry or done
-        if r.success:
+        if r.success and r.safe:
             first = done
     return {"cup": cup, "seed": seed, "warm": bool(prior), "first_success": first, "first_entry": first_entry,
             "entries": entries, "rollouts": done, "first_rollout_seconds": round(first_ask, 2),

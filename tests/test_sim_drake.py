@@ -642,9 +642,38 @@ def test_torque_use_is_measured_and_fail_mode_stops_a_saturated_throw(drake_sim,
         assert ("torque_saturated" in r.flags) == (r.peak_torque_ratio > 1.0)
         assert (r.saturated_time > 0) == (r.peak_torque_ratio > 1.0)
     sim = drake_sim
-    strong = np.concatenate([[1.9, 2.5, 0.0], np.zeros(12)])  # a fast, wide swing: the shoulder saturates
+    strong = np.concatenate([[1.8, 1.2, 0.0], np.full(12, 1.5)])  # a fast, wide swing: the shoulder saturates
     clipped = sim.simulate(strong, sim.cup_position(CUP))
     assert clipped.peak_torque_ratio > 1.0 and clipped.saturated
     failing = DrakeWamSimulator(torque_limit_mode="fail").simulate(strong, sim.cup_position(CUP))
     assert failing.status == "joint_limit" and failing.reward == 0.0 and not failing.success and not failing.bounces
     assert failing.peak_torque_ratio == clipped.peak_torque_ratio and not failing.safe
+
+
+def test_successive_table_bounces_follow_the_restitution_in_closed_form(drake_sim):
+    """A ball dropped on the table's face bounces with heights falling by e^2 each time, in closed form.
+
+    (A ball just bounced starts on the plane, within rounding: a rounding error below it once made the next
+    landing pass through the table into a Drake zone that launched the ball.)"""
+    sim = drake_sim
+    cfg = sim.sim_config
+    h = 0.3
+    z0 = cfg.table_top + cfg.ball_radius
+    ball = drop(sim, [0.5, 2.0, z0 + h], [0.0, 0.0, 0.0], sim.cup_position(3.7), 1.5)
+    e = cfg.table.restitution
+    v1 = math.sqrt(2 * G * h)
+    expected = [v1 / G]
+    for k in range(1, 3):
+        expected.append(expected[-1] + 2 * e**k * v1 / G)
+    # the run stops at the third: the outcome is decided once two table bounces have happened
+    times = [b.time for b in ball.bounces]
+    assert [b.body for b in ball.bounces] == ["table"] * 3
+    np.testing.assert_allclose(times, expected, atol=1e-9)
+    assert ball.positions[:, 2].max() <= z0 + h + 1e-9 and ball.positions[:, 2].min() >= z0 - 1e-9
+
+
+def test_a_ball_a_rounding_error_below_the_table_after_a_bounce_still_lands_on_it(drake_sim):
+    cfg = drake_sim.sim_config
+    z = cfg.table_top + cfg.ball_radius - 1e-12
+    t, plane = drake_sim.ball._next_plane_hit(0.5, np.array([0.0, 2.0, z]), np.array([0.0, 1.0, 3.0]), 2.0)
+    assert plane == "table" and t == pytest.approx(0.5 + 2 * 3.0 / G, abs=1e-9)

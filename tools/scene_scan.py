@@ -12,10 +12,11 @@ initial policies of ``--seeds`` seeds (``Simulator.initial_parameters`` with
 throws:
 
 * ``informative``: the share with a reward above 0 (two bounces within the episode, the first
-  on the table): the throws from which PoWER and FD can learn;
-* ``table_first``: the share whose first contact is the table;
+  on the table, the default reading of ``beerpong_core.reward``): the throws from which PoWER
+  and FD can learn; ``first_body`` counts what the ball touched first;
 * ``d2_in_range``: the share whose second bounce lies within the scene's cup range, and the
-  10/50/90 % quantiles of d2 over the informative throws;
+  10/25/50/75/90 % quantiles of d2 and the median and latest time of the second bounce over
+  the informative throws;
 * ``saturated``: the share whose commanded torque exceeded a joint's limit before release, and
   the median peak ratio (commanded / limit, the largest over the joints);
 * ``joint_limit``: the share clipped at a joint limit or over the velocity limit;
@@ -69,8 +70,9 @@ def measure(settings: dict, seeds: range, cups: list[float]) -> dict:
             r = sim.simulate(theta, sim.cup_position(cup))
             rows.append({
                 "informative": r.reward > 0.0,
-                "table_first": r.n_bounces >= 1 and r.bounces[0].body == "table",
+                "first_body": r.bounces[0].body if r.n_bounces else "none",
                 "d2": r.d2,
+                "t2": r.bounces[1].time if r.n_bounces >= 2 else float("nan"),
                 "saturated": r.peak_torque_ratio > 1.0,
                 "peak_ratio": r.peak_torque_ratio,
                 "joint_limit": r.status == "joint_limit",
@@ -80,12 +82,18 @@ def measure(settings: dict, seeds: range, cups: list[float]) -> dict:
     seconds = time.perf_counter() - t0
     n = len(rows)
     d2 = np.array([x["d2"] for x in rows if x["informative"]])
+    t2 = np.array([x["t2"] for x in rows if x["informative"]])
+    firsts: dict[str, int] = {}
+    for x in rows:
+        firsts[x["first_body"]] = firsts.get(x["first_body"], 0) + 1
     share = lambda key: round(sum(bool(x[key]) for x in rows) / n, 3)  # noqa: E731
     return {
         "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()},
-        "throws": n, "informative": share("informative"), "table_first": share("table_first"),
+        "throws": n, "seeds": [seeds.start, seeds.stop - 1], "cups": list(cups),
+        "informative": share("informative"), "first_body": firsts,
         "d2_in_range": round(float(np.sum((d2 >= low) & (d2 <= high))) / n, 3),
-        "d2_q10_50_90": [round(float(q), 2) for q in np.percentile(d2, [10, 50, 90])] if d2.size else None,
+        "d2_q10_25_50_75_90": [round(float(q), 2) for q in np.percentile(d2, [10, 25, 50, 75, 90])] if d2.size else None,
+        "t2_median_max": [round(float(np.median(t2)), 2), round(float(np.max(t2)), 2)] if t2.size else None,
         "saturated": share("saturated"),
         "peak_torque_ratio_median": round(float(np.nanmedian([x["peak_ratio"] for x in rows])), 2),
         "joint_limit": share("joint_limit"), "successes": int(sum(x["success"] for x in rows)),

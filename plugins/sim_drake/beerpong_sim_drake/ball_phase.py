@@ -319,9 +319,10 @@ class BallPhase:
         sx, sy = cfg.table_size
         for name, height in (("table", cfg.table_top + r), ("floor", r)):
             gap = p[2] - height
-            if gap < 0.0:
+            if gap < -1e-9:
                 continue  # below this plane (under the table): it cannot land on it from here
-            disc = v[2] ** 2 + 2.0 * 9.81 * gap
+            # (a ball just bounced off the plane starts on it, a rounding error above or below)
+            disc = max(v[2] ** 2 + 2.0 * 9.81 * gap, 0.0)
             dt = (v[2] + math.sqrt(disc)) / 9.81  # z(dt) = height, descending
             if t + dt >= t_max:
                 continue

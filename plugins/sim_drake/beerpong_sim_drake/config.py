@@ -43,13 +43,13 @@ class DrakeSimConfig:
     sample_step: float = 0.001  # s, ball trajectory sampling for the reward window and the record
 
     # --- robot mounting: hanging from the ceiling, arm straight down at q = 0
-    base_height: float = 2.8  # m, base frame origin above the floor (our choice, see docs/scene.md)
+    base_height: float = 2.2  # m, base frame origin above the floor (docs/scene.md, "Choosing the scene")
     # Angles (rad) at which the four unused joints are held (welded): base_yaw, shoulder_yaw, wrist_yaw, palm_yaw.
     held_joints: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     # Start posture of the three active joints (shoulder_pitch, elbow, wrist_pitch), rad; the DMPs' y0.
-    start_posture: tuple[float, float, float] = (0.6, 0.3, 0.3)
+    start_posture: tuple[float, float, float] = (0.0, 1.2, 0.0)
     # DMP movement duration (s) and the DMP constants (the paper's defaults).
-    dmp_tau: float = 0.6
+    dmp_tau: float = 1.1
     dmp_alpha_y: float = 25.0
     dmp_beta_y: float = 25.0 / 4.0
     dmp_alpha_x: float = 25.0 / 4.0
@@ -74,8 +74,9 @@ class DrakeSimConfig:
     # a_ball = g is the acceleration the ball would have if free (see arm_phase.py for both readings).
     release_rule: str = "directional"  # "directional" (the loose-ball reading) or "norm" (the formula as printed)
     release_acceleration: float = 3.0  # m/s^2 = f_release / m_ball (8 mN of grip for the 2.7 g ball)
-    # The holder's opening axis: along the palm's swing direction (world +y at q = 0), tilted up by this angle.
-    holder_opening_tilt: float = 0.0  # rad
+    # The holder's opening axis: along the palm's swing direction (world +y at q = 0), tilted up by this angle;
+    # -1.4 rad points it nearly along the forearm, so the swing itself flings the ball out (docs/scene.md).
+    holder_opening_tilt: float = -1.4  # rad
     # Quadratic air drag on the free ball, F = -1/2 rho C_d pi r^2 |v| v (off: the paper's SL simulator most
     # likely had none).  On, the whole flight is integrated by Drake (no closed-form parabola): slower.
     air_drag: bool = False
