@@ -6,11 +6,16 @@ Usage::
         --budget 400 --jobs 2 --out benchmarks/results/learners.json
 
 Each (learner, seed, cup) is one independent static-cup run in its own
-process (``--jobs`` at a time), stopped at the first success or after
-``--budget`` rollouts.  Runs that never succeed count as "> budget" and are
-reported separately, never averaged in.  The summary gives, per learner,
-the median and quartiles over the runs that succeeded, the success count,
-and the whole distribution.
+process (``--jobs`` at a time), stopped once the learner's policy succeeds or
+after ``--budget`` rollouts.  Two measures, both counting only *safe*
+successes (``Rollout.safe``: within every joint and torque limit): the first
+successful rollout (for FD and PoWER possibly a lucky exploration sample),
+and the first update after which the learner's policy itself (``theta_``,
+simulated without exploration noise and not counted as a rollout) succeeds;
+for OSP the two agree, its rollouts are its policy.  Runs that never succeed
+count as "> budget" and are reported separately, never averaged in.  The
+summary gives, per learner, the median and quartiles over the runs that
+succeeded, the success count, and the whole distribution.
 """
 
 from __future__ import annotations
@@ -49,13 +54,22 @@ def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) ->
                 first["entry"] = k + 1
 
     t0 = time.perf_counter()
-    # one update at a time, so the run stops at the first success
+    # One update at a time, until the learner's policy succeeds (or the budget ends), so that both measures
+    # are complete: the first successful rollout, which for a sampling learner (FD, PoWER) may be a lucky
+    # exploration sample, and the first update after which the learner's own policy (theta_, evaluated
+    # without exploration noise, not counted as a rollout) succeeds, the paper's "successful movement".
     scenario = StaticScenario(cup)
-    done = 0
-    while done < budget and first["k"] is None:
+    cup_position = sim.cup_position(cup)
+    done, policy_success = 0, None
+    while done < budget and policy_success is None:
         res = run_learning(sim, lr, _Offset(scenario, done), n_updates=1, on_rollout=lambda k, r: on_rollout(k + done, r))
         done += len(res.rollouts)
-    return {"learner": learner, "seed": seed, "cup": cup, "first_success": first["k"], "rollouts": done,
+        last = res.rollouts[-1]
+        policy = last if np.array_equal(lr.theta_, last.parameters) else sim.simulate(lr.theta_, cup_position)
+        if policy.success and policy.safe:
+            policy_success = done
+    return {"learner": learner, "seed": seed, "cup": cup, "first_success": first["k"],
+            "first_policy_success": policy_success, "rollouts": done,
             "first_entry": first["entry"], "entries": first["entries"], "seconds": round(time.perf_counter() - t0, 2)}
 
 
@@ -83,6 +97,12 @@ def summarise(rows: list[dict], budget: int) -> dict:
             "q25": float(np.percentile(ok, 25)) if ok.size else None,
             "q75": float(np.percentile(ok, 75)) if ok.size else None,
             "distribution": sorted(int(x) for x in ok),
+            "policy_succeeded": int(sum(r.get("first_policy_success") is not None for r in mine)),
+            "policy_distribution": sorted(r["first_policy_success"] for r in mine
+                                          if r.get("first_policy_success") is not None),
+            "policy_median_all_runs_counting_failures_as_budget": float(np.median(
+                [r["first_policy_success"] if r.get("first_policy_success") is not None else budget + 1
+                 for r in mine])),
             "median_all_runs_counting_failures_as_budget": float(np.median(
                 [r["first_success"] if r["first_success"] is not None else budget + 1 for r in mine])),
             # the first throw into the cup's opening after one table bounce (it may bounce out: metrics.py)

@@ -9,9 +9,14 @@ rim bounces and floor bounces.  ``sim.arm.run`` and ``sim.ball.run`` are
 wrapped with timers to split each rollout into the arm phase, the ball phase
 and the rest (DMP integration, reward, record).
 
+``--successes STORE`` times the first ``--n`` successful rollouts of a store
+instead, each at its own cup: throws that end in the cup, whose ball phase
+integrates the contacts with the cup and the liquid (the costly part).
+
 Run::
 
     python benchmarks/bench_sim.py [--n 30] [--cup 2.8] [--seed 0]
+    python benchmarks/bench_sim.py --successes datasets/run42.h5 --n 60
 """
 
 from __future__ import annotations
@@ -71,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=30, help="timed rollouts (default 30)")
     ap.add_argument("--cup", type=float, default=None, help="cup distance, m (default: the simulator's)")
     ap.add_argument("--seed", type=int, default=0, help="first seed of the paper initialisation draws")
+    ap.add_argument("--successes", default=None, metavar="STORE",
+                    help="time the first --n successful rollouts of this store, each at its own cup")
     args = ap.parse_args(argv)
     if args.n < 1:
         ap.error("--n must be >= 1")
@@ -93,9 +100,21 @@ def main(argv: list[str] | None = None) -> int:
     sim.arm.run = arm_timer  # instance attributes shadow the methods simulate() calls
     sim.ball.run = ball_timer
 
-    params = parameter_set(sim, args.n, args.seed)
+    if args.successes:
+        from beerpong_core.store import open_store
+
+        with open_store(args.successes) as store:
+            stored = [r for r in store.rollouts() if r.success][: args.n]
+        if not stored:
+            ap.error(f"{args.successes} holds no successful rollout")
+        params = [r.parameters for r in stored]
+        cups = [r.cup_position for r in stored]
+        args.n = len(stored)
+    else:
+        params = parameter_set(sim, args.n, args.seed)
+        cups = [cup] * args.n
     t0 = time.perf_counter()
-    sim.simulate(params[0], cup)  # warm-up (first-call costs)
+    sim.simulate(params[0], cups[0])  # warm-up (first-call costs)
     t_warm = time.perf_counter() - t0
     arm_timer.take(), ball_timer.take()
 
@@ -103,9 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     total, arm, ball = [], [], []
     statuses: collections.Counter[str] = collections.Counter()
     successes, rewards = 0, []
-    for p in params:
+    for p, c in zip(params, cups):
         t0 = time.perf_counter()
-        r = sim.simulate(p, cup)
+        r = sim.simulate(p, c)
         total.append(time.perf_counter() - t0)
         arm.append(arm_timer.take())
         ball.append(ball_timer.take())
@@ -124,8 +143,11 @@ def main(argv: list[str] | None = None) -> int:
     load_after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"load          1-min load average {load_before:.2f} before, {load_after:.2f} after timing "
           f"(above ~1 other processes slow the numbers)")
-    print(f"rollouts      {args.n} at cup {cup_distance:.2f} m, seeds {args.seed}..{args.seed + args.n - 1} "
-          f"(odd ones perturbed)")
+    if args.successes:
+        print(f"rollouts      the first {args.n} successes of {args.successes}, each at its own cup")
+    else:
+        print(f"rollouts      {args.n} at cup {cup_distance:.2f} m, seeds {args.seed}..{args.seed + args.n - 1} "
+              f"(odd ones perturbed)")
     print(f"per rollout   median {med:.1f} ms   p10 {percentile(ms, 10):.1f} ms   p90 {percentile(ms, 90):.1f} ms"
           f"   min {min(ms):.1f}   max {max(ms):.1f}")
     print(f"real time     x{episode / (med / 1e3):.1f} ({episode:.1f} s episode / median)")
