@@ -238,8 +238,16 @@ def test_power_update_on_a_worked_example():
 
 @pytest.mark.parametrize("R, expected", [(0.0, 1 / 40), (-1.0, 1 / 40), (0.6, 0.01), (0.9, 0.0025), (0.95, 0.002), (0.99, 0.002),
                                          (1.0, 0.002), (2.0, 0.002)])
-def test_power_exploration_is_one_minus_reward_over_forty_with_a_floor(R, expected):
-    power = PowerLearner(min_std=0.002)
+def test_power_exploration_with_the_papers_scale_is_one_minus_reward_over_forty_with_a_floor(R, expected):
+    power = PowerLearner(std_scale=1 / 40, min_std=0.002)
+    power.setup(P, WIDE, np.zeros(P), seed=0)
+    power.current_reward_ = R
+    assert power.exploration_std() == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("R, expected", [(0.0, 0.1), (0.5, 0.05), (0.95, 0.01), (1.0, 0.01)])
+def test_power_default_exploration_is_one_minus_reward_over_ten(R, expected):
+    power = PowerLearner()
     power.setup(P, WIDE, np.zeros(P), seed=0)
     power.current_reward_ = R
     assert power.exploration_std() == pytest.approx(expected)

@@ -1,14 +1,25 @@
 """PoWER: Policy learning by Weighting Exploration with the Returns (sections 2.3 and 3.1.2).
 
 Each iteration samples ``n_samples`` (10) parameter vectors
-``theta + eps_j``, ``eps_j ~ N(0, s^2 I)`` with the paper's exploration
-``s = (1 - R) / 40`` (``R``: the mean reward of the last iteration), with a
+``theta + eps_j``, ``eps_j ~ N(0, s^2 I)`` with the exploration
+``s = std_scale (1 - R)`` (``R``: the mean reward of the last iteration), with a
 floor ``min_std`` = 0.01 rad, and updates
 
     theta <- theta + sum_j eps_j r_j / sum_j r_j
 
 over this iteration's samples and the reused best rollouts, with ``eps_j`` of
 a reused rollout taken relative to the current ``theta``.
+
+**The exploration scale.**  The paper's ``std_scale`` is 1/40.  In this
+project's scene (docs/scene.md) the reward-weighted mean then moves d2 by
+about a millimetre per rollout: the rewards of one batch differ little, the
+update is nearly the plain mean of the samples, and ``(1 - R) / 40`` shrinks
+as the reward rises.  Measured on seeds 0-9 x cups 2.2 / 2.8 / 3.4 m
+(``benchmarks/results/power_fd_static.json``, ``power_std0.1_static.json``;
+docs/performance.md): with 1/40 the policy succeeds in 17 of 30 runs within
+800 rollouts, with ``std_scale = 0.1`` (the default, chosen on seeds 0-3) the
+median run's policy succeeds after 70.  ``--set std_scale=0.025`` gives the
+paper's rule.
 
 **The exploration floor.**  The paper's reward rates a second bounce on the
 cup's outside wall at ~0.93, a ball in the cup at ~0.95-0.99: once the
@@ -59,7 +70,7 @@ class PowerLearner(BaseLearner):
     hyperparameters: ClassVar = {"n_samples": int, "std_scale": float, "min_std": float,
                                  "reuse_fraction": float, "min_reuse": int}
 
-    def __init__(self, n_samples: int = 10, std_scale: float = 1.0 / 40.0, min_std: float = 0.01,
+    def __init__(self, n_samples: int = 10, std_scale: float = 0.1, min_std: float = 0.01,
                  reuse_fraction: float = 0.05, min_reuse: int = 1) -> None:
         self.n_samples = n_samples
         self.std_scale = std_scale
@@ -81,7 +92,7 @@ class PowerLearner(BaseLearner):
         self.current_reward_ = 0.0
 
     def exploration_std(self) -> float:
-        """``std_scale * (1 - R)`` (the paper: ``(1 - R) / 40``), at least ``min_std``."""
+        """``std_scale * (1 - R)`` (the paper: ``(1 - R) / 40``; ours ``(1 - R) / 10``), at least ``min_std``."""
         r = min(max(self.current_reward_, 0.0), 1.0)
         return max(self.std_scale * (1.0 - r), self.min_std)
 
