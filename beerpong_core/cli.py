@@ -359,7 +359,8 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
         if summary["saturated"]:
             click.echo(f"torque: {summary['saturated']} of {summary['rollouts']} throws asked a motor for more than "
                        "its limit before release (clipped; see docs/scene.md, 'Torque limits')")
-        click.echo(f"best reward {summary['best_reward']:.4f}; mean reward of the last 10: {summary['final_mean_reward']:.4f}")
+        click.echo(f"best reward {summary['best_reward']:.4f}; mean reward of the first 10: "
+                   f"{summary['initial_mean_reward']:.4f}, of the last 10: {summary['final_mean_reward']:.4f}")
         click.echo(f"stored in {out_path} ({run_id})")
     if result.interrupted:
         raise SystemExit(130)

@@ -49,6 +49,7 @@ class LearnResult:
             "saturated": int(sum(r.saturated for r in self.rollouts)),
             "first_success": self.first_success,
             "best_reward": float(rewards.max()) if rewards.size else None,
+            "initial_mean_reward": float(rewards[:last].mean()) if rewards.size else None,
             "final_mean_reward": float(rewards[-last:].mean()) if rewards.size else None,
             "seconds": round(self.seconds, 3),
             "interrupted": self.interrupted,
