@@ -322,8 +322,9 @@ class BallPhase:
             if gap < -1e-9:
                 continue  # below this plane (under the table): it cannot land on it from here
             # (a ball just bounced off the plane starts on it, a rounding error above or below)
-            disc = max(v[2] ** 2 + 2.0 * 9.81 * gap, 0.0)
-            dt = (v[2] + math.sqrt(disc)) / 9.81  # z(dt) = height, descending
+            g = -GRAVITY[2]
+            disc = max(v[2] ** 2 + 2.0 * g * gap, 0.0)
+            dt = (v[2] + math.sqrt(disc)) / g  # z(dt) = height, descending
             if t + dt >= t_max:
                 continue
             x, y = p[0] + v[0] * dt, p[1] + v[1] * dt
