@@ -106,7 +106,7 @@ def test_power_run_writes_a_store_with_its_metadata(power_run):
     # the first batch explores around the paper's initialisation with seed 0
     theta0 = sim.initial_parameters(np.random.default_rng(0))
     spread = np.array([r.parameters for r in rollouts[:10]]) - theta0
-    assert 0.0 < np.abs(spread).max() < 0.2
+    assert 0.0 < np.abs(spread).max() < 5 * PowerLearner().std_scale  # within 5 exploration stds
 
 
 def test_every_stored_rollout_replays_identically(power_run):
