@@ -677,3 +677,21 @@ def test_a_ball_a_rounding_error_below_the_table_after_a_bounce_still_lands_on_i
     z = cfg.table_top + cfg.ball_radius - 1e-12
     t, plane = drake_sim.ball._next_plane_hit(0.5, np.array([0.0, 2.0, z]), np.array([0.0, 1.0, 3.0]), 2.0)
     assert plane == "table" and t == pytest.approx(0.5 + 2 * 3.0 / G, abs=1e-9)
+
+
+def test_a_throw_over_a_joint_limit_is_no_success_even_when_the_ball_lands_in_the_cup(drake_sim, monkeypatch):
+    """The success rule says what a safe throw is: the game's rule on a throw the arm can make as asked."""
+    import beerpong_sim_drake.simulator as simulator_module
+
+    sim = drake_sim
+    good = json.loads((REPO / "datasets" / "known_good.json").read_text())["throws"][0]
+    p, cup = np.array(good["parameters"]), sim.cup_position(good["cup_distance"])
+    ok = sim.simulate(p, cup)
+    assert ok.success and ok.safe and ok.status == "ok"
+    # a velocity limit below the throw's speeds flags the same motion (it is not clipped): the ball's path is the
+    # same, in the cup, but the arm could not have made it
+    monkeypatch.setattr(simulator_module, "VELOCITY_LIMITS", np.full(7, 0.5))
+    flagged = sim.simulate(p, cup)
+    assert flagged.status == "joint_limit" and "velocity_exceeded" in flagged.flags
+    assert flagged.bounces == ok.bounces and flagged.final_position.tolist() == ok.final_position.tolist()
+    assert not flagged.success and not flagged.safe and flagged.reward == ok.reward

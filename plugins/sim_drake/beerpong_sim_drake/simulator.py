@@ -189,7 +189,9 @@ class DrakeWamSimulator:
             status = "solver_failed"
         terms = paper_reward(ball.times, ball.positions, ball.bounces, cup_position, self.cup,
                              bounce_reading=c.bounce_reading)
-        success = is_success(ball.bounces, ball.in_cup) and status != "solver_failed"
+        # a success is the game's rule on a throw the arm can make as asked: clipped at a joint limit or beyond a
+        # torque limit, the ball's path is not the policy's (docs/scene.md, "Reward and success")
+        success = is_success(ball.bounces, ball.in_cup) and status == "ok" and not arm.torque_saturated
         traj = None
         if record_trajectory:
             traj = np.column_stack([ball.times, ball.positions]).astype(np.float32)
