@@ -1,16 +1,19 @@
-"""A general-purpose optimiser on the same cases as the paper's learners: CMA-ES (the ``cma`` package).
+"""General-purpose optimisers on the same cases as the paper's learners: CMA-ES and Optuna's TPE.
 
 Usage::
 
-    pip install cma
-    python benchmarks/bench_peers.py --seeds 5 --cups 2.2 2.8 3.4 --budget 200 --jobs 2 \\
+    pip install cma optuna        # or: pip install -e '.[bench]'
+    python benchmarks/bench_peers.py --method cmaes --seeds 10 --cups 2.2 2.8 3.4 --budget 200 \\
         --out benchmarks/results/peers_cmaes.json
+    python benchmarks/bench_peers.py --method tpe --seeds 10 --budget 200 --out benchmarks/results/peers_tpe.json
 
-Each (seed, cup) starts CMA-ES at the paper's initialisation with that seed (the same start as
-``bench_learners.py``), step size ``sigma0`` = 0.15 of each parameter's range (the simulator's
-bounds), minimising minus the paper's reward, and stops at the first *safe* successful rollout
-(``Rollout.safe``) or after ``--budget`` rollouts.  This is the comparison the scene issue asks
-PoWER to match; it is a benchmark, not a learner plugin.
+Each (seed, cup) starts at the paper's initialisation with that seed (the same start as
+``bench_learners.py``), minimises minus the paper's reward, and stops at the first *safe*
+successful rollout (``Rollout.safe``) or after ``--budget`` rollouts.  CMA-ES (the ``cma``
+package): mean at the initialisation, step size ``sigma0`` = 0.15 of each parameter's range (the
+simulator's bounds).  TPE (``optuna``, seeded): the initialisation is its first trial, the search
+space the box of +-0.15 of each range around it, within the bounds.  This is the comparison the
+scene issue asks PoWER to match; a benchmark, not a learner plugin.
 """
 
 from __future__ import annotations
@@ -25,15 +28,17 @@ import numpy as np
 from report import machine, save
 
 
-def one_run(seed: int, cup: float, budget: int, sigma_fraction: float) -> dict:
-    import cma
-
+def one_run(seed: int, cup: float, budget: int, sigma_fraction: float, method: str = "cmaes") -> dict:
     from beerpong_sim_drake.simulator import DrakeWamSimulator
 
     sim = DrakeWamSimulator().build()
     low, high = sim.parameter_bounds()
     x0 = sim.initial_parameters(np.random.default_rng(seed))
     cup_position = sim.cup_position(cup)
+    if method == "tpe":
+        return _tpe_run(sim, x0, cup_position, seed, cup, budget, sigma_fraction)
+    import cma
+
     es = cma.CMAEvolutionStrategy(x0, sigma_fraction, {
         "CMA_stds": high - low, "bounds": [list(low), list(high)], "seed": seed + 1, "verbose": -9})
     done, first, clipped, t0 = 0, None, 0, time.perf_counter()
@@ -50,8 +55,36 @@ def one_run(seed: int, cup: float, budget: int, sigma_fraction: float) -> dict:
             "clipped": clipped, "seconds": round(time.perf_counter() - t0, 2)}
 
 
+def _tpe_run(sim, x0, cup_position, seed, cup, budget, fraction) -> dict:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    low, high = sim.parameter_bounds()
+    half = fraction * (high - low)
+    lo, hi = np.maximum(low, x0 - half), np.minimum(high, x0 + half)
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=seed + 1))
+    study.enqueue_trial({f"p{i}": float(x) for i, x in enumerate(x0)})
+    state = {"done": 0, "first": None, "clipped": 0}
+    t0 = time.perf_counter()
+
+    def objective(trial):
+        x = np.array([trial.suggest_float(f"p{i}", lo[i], hi[i]) for i in range(len(x0))])
+        r = sim.simulate(x, cup_position)
+        state["done"] += 1
+        state["clipped"] += r.status == "joint_limit"
+        if state["first"] is None and r.success and r.safe:
+            state["first"] = state["done"]
+            trial.study.stop()
+        return -r.reward
+
+    study.optimize(objective, n_trials=budget)
+    return {"learner": "tpe", "seed": seed, "cup": cup, "first_success": state["first"], "rollouts": state["done"],
+            "clipped": state["clipped"], "seconds": round(time.perf_counter() - t0, 2)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--method", choices=["cmaes", "tpe"], default="cmaes")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--cups", type=float, nargs="+", default=[2.2, 2.8, 3.4])
@@ -63,7 +96,7 @@ def main() -> int:
     jobs = [(s, c) for s in range(args.first_seed, args.first_seed + args.seeds) for c in args.cups]
     rows, t0 = [], time.perf_counter()
     with cf.ProcessPoolExecutor(args.jobs) as pool:
-        for fut in cf.as_completed([pool.submit(one_run, s, c, args.budget, args.sigma) for s, c in jobs]):
+        for fut in cf.as_completed([pool.submit(one_run, s, c, args.budget, args.sigma, args.method) for s, c in jobs]):
             rows.append(fut.result())
             print(json.dumps(rows[-1]), flush=True)
     firsts = [r["first_success"] for r in rows]
