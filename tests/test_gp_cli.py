@@ -217,3 +217,71 @@ def test_gp_fit_skips_rollouts_with_invalid_parameters(power_store, tmp_path):
     result = bp("gp", "fit", path, "--json")
     assert result.exit_code in (0, 2), (result.exit_code, repr(result.exception))
     assert "Traceback" not in result.output
+
+
+def _live_writer(path: Path):
+    """A real writer process holding a store open (SWMR, as bp learn does), with one rollout in it."""
+    code = (
+        "import sys, time\n"
+        "import numpy as np\n"
+        "from beerpong_core.rollout import Rollout\n"
+        "from beerpong_core.store import RolloutStore\n"
+        "run = RolloutStore.create_run(sys.argv[1], learner='x', learner_params={}, scenario='s', "
+        "scenario_config={}, simulator='drake', simulator_config={}, seed=0)\n"
+        "run.append(Rollout(parameters=np.zeros(15), cup_position=np.zeros(3), reward=0.5), iteration=0, sample=0)\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    return proc
+
+
+@pytest.mark.parametrize("victim", ["closed_store", "live_store", "killed_store", "text", "truncated_model", "empty"])
+def test_gp_fit_never_writes_over_a_file_that_is_not_a_gp_model(power_store, tmp_path, victim):
+    """`bp gp fit STORE --out STORE` overwrote a live or killed rollout store (its guard could not open it)."""
+    import shutil
+    import signal
+
+    target = tmp_path / f"{victim}.h5"
+    proc = None
+    if victim == "closed_store":
+        shutil.copy(power_store, target)
+    elif victim in ("live_store", "killed_store"):
+        proc = _live_writer(target)
+        if victim == "killed_store":
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+    elif victim == "text":
+        target.write_text("my notes\n")
+    elif victim == "truncated_model":
+        model = tmp_path / "model.h5"
+        assert bp("gp", "fit", power_store, "--out", model, "--holdout", "0").exit_code == 0
+        target.write_bytes(model.read_bytes()[:100])
+    else:
+        target.write_bytes(b"")
+    before = target.read_bytes()
+    try:
+        result = bp("gp", "fit", power_store, "--out", target, "--holdout", "0")
+        assert result.exit_code == 2, result.output
+        assert "Error:" in result.output and "--out" in result.output and "Traceback" not in result.output
+        assert target.read_bytes() == before  # not a byte changed
+        if victim != "text" and victim != "empty" and victim != "truncated_model":
+            with open_store(target) as store:  # the store is still readable by bp, every row there
+                assert len(store.rollouts()) >= 1
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_gp_fit_replaces_its_own_model_and_gp_plot_only_its_own_png(power_store, tmp_path):
+    model = tmp_path / "model.h5"
+    assert bp("gp", "fit", power_store, "--out", model, "--holdout", "0").exit_code == 0
+    assert bp("gp", "fit", power_store, "--out", model, "--holdout", "0").exit_code == 0  # a model: replaced
+    GaussianProcess.load(model)
+    store_copy = tmp_path / "s.h5"
+    store_copy.write_bytes(power_store.read_bytes())
+    result = bp("gp", "plot", power_store, "--out", store_copy)
+    assert result.exit_code == 2 and "not a PNG" in result.output and "Traceback" not in result.output
+    assert store_copy.read_bytes() == power_store.read_bytes()

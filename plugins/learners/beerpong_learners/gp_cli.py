@@ -61,21 +61,44 @@ def heldout_metrics(gp, X, y) -> dict:
             "within_1std": float(np.mean(z <= 1.0)), "within_2std": float(np.mean(z <= 2.0))}
 
 
-def _refuse_overwriting_a_store(path: str) -> None:
+def _refuse_overwriting(path: str, kind: str) -> None:
+    """Refuse to write over an existing file unless it is positively one of ours of ``kind`` ("model" or "png").
+
+    A rollout store a writer holds (or a killed writer left) refuses a plain
+    HDF5 open; a truncated file, a text file or an empty one is no model
+    either: in every such case the file is left alone and the user told.
+    """
     from pathlib import Path
 
+    p = Path(path)
+    if not p.exists():
+        return
+    fix = "give the output a file name of its own (or delete the file first if you mean to replace it)"
+    if p.is_dir():
+        raise ConfigError(f"--out {path!r} is a directory", fix)
+    if kind == "png":
+        with open(p, "rb") as f:
+            if f.read(8) == b"\x89PNG\r\n\x1a\n":
+                return
+        raise ConfigError(f"--out {path!r} exists and is not a PNG image; writing the plot there would destroy it", fix)
     import h5py
 
-    p = Path(path)
-    if p.exists():
-        try:
-            with h5py.File(p, "r") as f:
-                is_store = f.attrs.get("format") == "beerpong-rollouts"
-        except OSError:
-            is_store = False
-        if is_store:
-            raise ConfigError(f"--out {path!r} is a rollout store; saving the model there would destroy it",
-                              "give the model its own file, e.g. --out model.h5")
+    from .gp import FORMAT_NAME
+
+    try:
+        with h5py.File(p, "r") as f:
+            found = _attr(f.attrs.get("format"))
+    except OSError as exc:
+        raise ConfigError(f"--out {path!r} exists and is not a GP model file written by 'bp gp fit' "
+                          f"(it cannot be read as one: {str(exc).splitlines()[0]}); it is left as it is", fix) from None
+    if found == FORMAT_NAME:
+        return
+    what = "a rollout store" if found == "beerpong-rollouts" else "an HDF5 file that is no GP model"
+    raise ConfigError(f"--out {path!r} is {what}; saving the model there would destroy it", fix)
+
+
+def _attr(value) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value) if value is not None else ""
 
 
 @click.group("gp")
@@ -117,7 +140,7 @@ def gp_fit(files, out, holdout, seed, restarts, allow_mixed_sim, as_json) -> Non
     if n_test:
         report["heldout"] = heldout_metrics(gp, X[test], y[test])
     if out is not None:
-        _refuse_overwriting_a_store(out)
+        _refuse_overwriting(out, "model")
         if n_test:  # the saved model uses every rollout, with the hyperparameters found above
             gp.set_data(X, y)
         gp.save(out)
@@ -156,6 +179,7 @@ def gp_plot(files, out, holdout, seed, allow_mixed_sim) -> None:
         raise ConfigError("bp gp plot needs matplotlib", "pip install matplotlib") from None
     from .gp import GaussianProcess
 
+    _refuse_overwriting(out, "png")
     X, y = _load_data(files, allow_mixed_sim)
     order = np.random.default_rng(seed).permutation(len(y))
     n_test = max(1, int(round(holdout * len(y))))
