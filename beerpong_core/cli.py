@@ -363,7 +363,13 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
                    f"{summary['initial_mean_reward']:.4f}, of the last 10: {summary['final_mean_reward']:.4f}")
         click.echo(f"stored in {out_path} ({run_id})")
     if result.interrupted:
-        raise SystemExit(130)
+        import signal
+
+        signum = result.stop_signal or signal.SIGINT
+        if signum != signal.SIGINT:
+            click.echo(f"stopped by {signal.Signals(signum).name}; the run is closed, every finished rollout stored",
+                       err=True)
+        raise SystemExit(128 + int(signum))
 
 
 class _Null:

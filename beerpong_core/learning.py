@@ -33,6 +33,7 @@ class LearnResult:
     n_updates: int = 0
     seconds: float = 0.0
     interrupted: bool = False
+    stop_signal: int | None = None  # the signal that stopped the run (SIGINT for Ctrl-C), if one did
 
     @property
     def first_success(self) -> int | None:
@@ -111,42 +112,53 @@ def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None,
     except KeyboardInterrupt:
         stop.set = True
     result.interrupted = stop.set
+    result.stop_signal = stop.signum if stop.set else None
     result.seconds = time.perf_counter() - t0
     return result
 
 
 class _StopFlag:
-    """Turns SIGINT (Ctrl-C) into a flag the loop checks between batches.
+    """Turns SIGINT (Ctrl-C), SIGTERM and SIGHUP into a flag the loop checks between batches.
 
-    A plain ``KeyboardInterrupt`` can be swallowed when it arrives inside a
-    callback Python runs without propagating exceptions (h5py's weakref
-    finalisers, measured: 2 in 30 interrupts lost); a flag cannot be.  A
-    second Ctrl-C while a batch is still running interrupts it at once.  Only
-    installed in the main thread.
+    SIGTERM is what ``timeout``, systemd, Slurm and ``docker stop`` send, SIGHUP
+    what a closed terminal sends: each stops the run as Ctrl-C does, the batch
+    in flight finished and stored, the run closed (``signum`` says which
+    arrived; ``bp learn`` exits with 128 + it).  A plain ``KeyboardInterrupt``
+    can be swallowed when it arrives inside a callback Python runs without
+    propagating exceptions (h5py's weakref finalisers, measured: 2 in 30
+    interrupts lost); a flag cannot be.  A second signal while a batch is
+    still running interrupts it at once.  Only installed in the main thread.
     """
+
+    SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
     def __init__(self) -> None:
         self.set = False
-        self._previous = None
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
 
     def _handler(self, signum, frame) -> None:
         if self.set:
             raise KeyboardInterrupt
         self.set = True
+        self.signum = signum
 
     def __enter__(self) -> "_StopFlag":
         import signal
         import threading
 
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handler)
+            for name in self.SIGNALS:
+                if hasattr(signal, name):
+                    sig = getattr(signal, name)
+                    self._previous[sig] = signal.signal(sig, self._handler)
         return self
 
     def __exit__(self, *exc) -> None:
         import signal
 
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
 
 
 def _parse_value(key: str, text: str, kind: type) -> Any:

@@ -245,6 +245,40 @@ def test_ctrl_c_exits_130_with_the_run_closed(tmp_path, subprocess_env):
         assert int(f["runs/run-0000/n_complete"][0]) == len(rollouts)
 
 
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_sigterm_and_sighup_stop_like_ctrl_c(tmp_path, subprocess_env, sig, code):
+    """SIGTERM (timeout, systemd, Slurm, docker stop) and SIGHUP ended bp learn at once, leaving the file as a
+    SIGKILL does; they stop it as Ctrl-C does: a message, the run closed, exit 128 + the signal."""
+    out = tmp_path / "stopped.h5"
+    proc = _start_learning(out, subprocess_env, "--json")
+    try:
+        _wait_for_rollouts(proc, out, 5)
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, stderr.decode()
+    text = stderr.decode()
+    assert f"stopped by {signal.Signals(sig).name}" in text and "Traceback" not in text, text
+    summary = json.loads(stdout.decode().strip().splitlines()[-1])
+    assert summary["interrupted"] is True
+    with open_store(out) as store:
+        (run,) = store.runs()
+        assert run.closed
+        rollouts = store.rollouts()
+    assert summary["rollouts"] <= len(rollouts) <= summary["rollouts"] + 1
+    _check_sane(rollouts)
+    with h5py.File(out, "r") as f:  # closed cleanly: plain h5py opens it, no repair needed
+        assert int(f["runs/run-0000/n_complete"][0]) == len(rollouts)
+    # and the next run appends to the same file without a repair
+    again = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "3",
+                            "--out", str(out), "--quiet"], env=subprocess_env, capture_output=True, timeout=120)
+    assert again.returncode == 0, again.stderr.decode()
+    with open_store(out) as store:
+        assert [r.n_rollouts for r in store.runs()] == [len(rollouts), 3]
+
+
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_ctrl_c_during_a_weakref_callback_is_not_lost(monkeypatch):
     """A SIGINT delivered while a weakref callback runs (deterministically, here) must still stop the run."""
