@@ -279,6 +279,64 @@ def _require_hdf5(path: Path) -> None:
     )
 
 
+def _hdf5_end_of_allocation(path: Path) -> int | None:
+    """The end of the file as its HDF5 superblock records it (bytes from the file's start), or None if unknown.
+
+    Superblock versions 0-3 (HDF5 file format specification, "Superblock"):
+    the base address and the end-of-file address, each ``size of offsets``
+    bytes, little-endian, at a position that depends on the version.
+    """
+    with path.open("rb") as fh:
+        size = path.stat().st_size
+        offset = 0
+        while offset + 64 <= size:
+            fh.seek(offset)
+            head = fh.read(64)
+            if head.startswith(_HDF5_SIGNATURE):
+                break
+            offset = 512 if offset == 0 else offset * 2
+        else:
+            return None
+    version = head[8]
+    if version in (2, 3):
+        n = head[9]
+        fields, start = 4, 12  # base, extension, end of file, root object header
+    elif version in (0, 1):
+        n = head[13]
+        fields, start = 4, 24 if version == 0 else 28  # base, free space, end of file, driver info
+    else:
+        return None
+    if n not in (2, 4, 8) or start + fields * n > len(head):
+        return None
+    values = [int.from_bytes(head[start + i * n:start + (i + 1) * n], "little") for i in range(fields)]
+    base, eof = values[0], values[2]
+    undefined = (1 << (8 * n)) - 1
+    if eof == undefined or base == undefined:
+        return None
+    return offset + base + eof if base == 0 else base + eof
+
+
+def _require_complete(path: Path) -> None:
+    """StoreError if ``path`` is shorter than its superblock says (a truncated copy, a file cut short).
+
+    Readers open stores with ``swmr=True``, which skips HDF5's own
+    end-of-file check: on a truncated file h5py then hangs or reads a part of
+    it silently.  A live writer's file may be checked too: its superblock is
+    written after the data it covers, so it never claims more than is there.
+    """
+    try:
+        end = _hdf5_end_of_allocation(path)
+        size = path.stat().st_size
+    except OSError as exc:
+        raise StoreError(f"cannot read {path}: {exc.strerror or exc}", "check the file's permissions") from None
+    if end is not None and size < end:
+        raise StoreError(
+            f"{path} is truncated: it has {size:,} bytes, its HDF5 superblock says {end:,} "
+            f"({100 * size / end:.1f} %): an incomplete copy or download, or a file cut short",
+            "copy the file again from its source; a truncated store cannot be recovered",
+        )
+
+
 def _check_root(f: h5py.File, path: Path) -> int:
     """Return the file's schema version; StoreError if not a beerpong store or too new."""
     fmt = f.attrs.get("format")
@@ -732,6 +790,7 @@ class RolloutStore:
         if p.exists():
             _existing_file(p)
             _require_hdf5(p)
+            _require_complete(p)
             # Probe read-only first (before taking the lock, which the probe would
             # mistake for a live writer), so a foreign file is never opened for writing.
             with _open_for_read(p, wait) as probe:
@@ -1088,6 +1147,7 @@ def open_store(path: str | os.PathLike[str], *, wait: float = 5.0) -> StoreReade
     """
     p = _existing_file(path)
     _require_hdf5(p)
+    _require_complete(p)
     f = _open_for_read(p, wait)
     return StoreReader(f, p, _check_store(f, p))
 
@@ -1175,6 +1235,7 @@ def repair(path: str | os.PathLike[str]) -> bool:
     """
     p = _existing_file(path)
     _require_hdf5(p)
+    _require_complete(p)
     if _WriterLock.held_elsewhere(p):
         raise StoreError(
             f"a writer is still writing {p}; repairing a file while it is written corrupts it",

@@ -490,3 +490,27 @@ def test_bad_metadata(tmp_path: Path) -> None:
     with pytest.raises(StoreError) as exc:
         RolloutStore.create_run(path, **{**RUN_KW, "seed": 2**70})
     assert_store_error(exc, "seed")
+
+
+@pytest.mark.parametrize("fraction", [100, 0.01, 0.1, 0.5, 0.9, 0.99])
+def test_a_truncated_copy_is_refused_at_once_by_every_reader(tmp_path, fraction, subprocess_env):
+    """Readers open with swmr=True, which skips HDF5's end-of-file check: truncated copies hung `bp store info`,
+    `--warm-start` and `bp gp fit` (minutes), or were read silently partial (250 of 300 rollouts)."""
+    import subprocess
+    import sys
+
+    source = REPO / "datasets" / "run42.h5"
+    data = source.read_bytes()
+    keep = fraction if fraction > 1 else int(len(data) * fraction)
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(data[:keep])
+    with pytest.raises(StoreError, match="truncated") as err:
+        open_store(cut)
+    assert "copy the file again" in err.value.fix
+    with pytest.raises(StoreError, match="truncated"):
+        repair(cut)
+    assert cut.read_bytes() == data[:keep]  # nothing written
+    for args in (["store", "info", str(cut)], ["store", "repair", str(cut)]):
+        proc = subprocess.run([sys.executable, "-m", "beerpong_core.cli", *args], capture_output=True, text=True,
+                              timeout=60, env=subprocess_env)
+        assert proc.returncode == 2 and "truncated" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
