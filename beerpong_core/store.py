@@ -349,7 +349,15 @@ def _check_root(f: h5py.File, path: Path) -> int:
 
 
 def _check_schema(value: Any, where: str) -> int:
-    version = int(value)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise StoreError(
+            f"{where} has schema_version {value!r}: not a version this store format ever had "
+            f"(an integer from 1 to {SCHEMA_VERSION})",
+            "the file's attributes were changed or damaged; restore it from a copy",
+        )
+    version = value
     if version > SCHEMA_VERSION:
         raise StoreError(
             f"{where} uses rollout-store schema version {version}; this beerpong-core {__version__} "
@@ -473,6 +481,10 @@ def _open_error(path: Path, kind: str, exc: OSError) -> StoreError:
 
 
 _H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError)  # what h5py raises for damaged files
+
+
+class _Corrupt(Exception):
+    """A stored value that no writer of this format produces (an index outside its table, an unknown code)."""
 
 
 def _damaged(path: Path, exc: BaseException) -> StoreError:
@@ -910,7 +922,16 @@ class StoreReader:
         closed = group[_CLOSED]
         counter.refresh()
         closed.refresh()
-        return RunInfo(run_id=run_id, metadata=meta, n_rollouts=int(counter[0]), closed=bool(closed[0]))
+        n = int(counter[0])
+        rows = group["reward"]
+        rows.refresh()
+        if not 0 <= n <= rows.shape[0]:
+            raise StoreError(
+                f"run {run_id} of {self.path} says it holds {n} rollouts, but its datasets have {rows.shape[0]} rows: "
+                "its n_complete counter is damaged",
+                "restore the file from a copy (the rows themselves may be intact: h5py can read them)",
+            )
+        return RunInfo(run_id=run_id, metadata=meta, n_rollouts=n, closed=bool(closed[0]))
 
     def runs(self) -> list[RunInfo]:
         """Every run in the file, in order, with its current number of complete rollouts."""
@@ -1028,49 +1049,70 @@ class StoreReader:
         bodies = self._codes(group["bounces_body"], BODY_NAMES)
         out = []
         for i in rows:
-            b0, nb = int(d["bounce_start"][i]), int(d["n_bounces"][i])
-            bounces = tuple(
-                Bounce(
-                    time=flat["bounces_time"][j],
-                    position=flat["bounces_position"][j],
-                    body=bodies[flat["bounces_body"][j]],
-                )
-                for j in range(b0, b0 + nb)
-            )
-            f0, nf = int(d["flags_start"][i]), int(d["flags_len"][i])
-            flags = tuple(json.loads(flat["flags_json"][f0:f0 + nf].tobytes().decode("utf-8")))
-            traj = None
-            t0, nt = int(d["traj_start"][i]), int(d["traj_len"][i])
-            if with_trajectories and t0 >= 0:
-                traj = trajectory[t0:t0 + nt] if nt else np.zeros((0, 4), dtype=np.float32)
             try:
-                out.append(Rollout(
-                    parameters=d["parameters"][i],
-                    cup_position=d["cup_position"][i],
-                    reward=d["reward"][i],
-                    status=statuses[d["status"][i]],
-                    success=d["success"][i],
-                    delta=d["delta"][i],
-                    dist2_bottom=d["dist2_bottom"][i],
-                    dist2_mid=d["dist2_mid"][i],
-                    dist2_top=d["dist2_top"][i],
-                    bounces=bounces,
-                    release_time=d["release_time"][i],
-                    release_position=d["release_position"][i],
-                    release_velocity=d["release_velocity"][i],
-                    final_position=d["final_position"][i],
-                    end_time=d["end_time"][i],
-                    peak_torque_ratio=d["peak_torque_ratio"][i],
-                    saturated_time=d["saturated_time"][i],
-                    flags=flags,
-                    ball_trajectory=traj,
-                ))
+                out.append(self._decode(d, i, flat, statuses, bodies, trajectory, with_trajectories,
+                                        (len(flat["bounces_time"]), len(flat["flags_json"]))))
+            except StoreError:
+                raise
             except ValueError as exc:  # e.g. a status name this code does not know
                 raise StoreError(
                     f"rollout {i} of run {info.run_id} in {self.path} cannot be decoded: {exc}",
                     "upgrade beerpong-core (pip install -U beerpong-core)",
                 ) from None
+            except (_Corrupt, IndexError, KeyError, UnicodeDecodeError) as exc:
+                raise StoreError(
+                    f"rollout {i} of run {info.run_id} in {self.path} is damaged: {exc}",
+                    "restore the file from a copy; the other runs may still be read with run=...",
+                ) from None
         return out
+
+    @staticmethod
+    def _decode(d, i, flat, statuses, bodies, trajectory, with_trajectories, flat_rows) -> Rollout:
+        """Rollout ``i`` of a run from its columns ``d`` and flat tables; _Corrupt for an impossible index."""
+        n_bounce, n_flag = flat_rows
+        b0, nb = int(d["bounce_start"][i]), int(d["n_bounces"][i])
+        f0, nf = int(d["flags_start"][i]), int(d["flags_len"][i])
+        code = int(d["status"][i])
+        if not (0 <= b0 and 0 <= nb and b0 + nb <= n_bounce):
+            raise _Corrupt(f"its bounces (rows {b0} to {b0 + nb - 1}) lie outside the bounce table ({n_bounce} rows)")
+        if not (0 <= f0 and 0 <= nf and f0 + nf <= n_flag):
+            raise _Corrupt(f"its flags (bytes {f0} to {f0 + nf - 1}) lie outside the flag table ({n_flag} bytes)")
+        if not 0 <= code < len(statuses):
+            raise _Corrupt(f"status code {code} is not one of the file's {len(statuses)} codes")
+        body_codes = flat["bounces_body"][b0:b0 + nb]
+        if np.any(body_codes >= len(bodies)):
+            raise _Corrupt(f"a bounce body code is not one of the file's {len(bodies)} codes")
+        bounces = tuple(
+            Bounce(time=flat["bounces_time"][j], position=flat["bounces_position"][j],
+                   body=bodies[flat["bounces_body"][j]])
+            for j in range(b0, b0 + nb)
+        )
+        flags = tuple(json.loads(flat["flags_json"][f0:f0 + nf].tobytes().decode("utf-8")))
+        traj = None
+        t0, nt = int(d["traj_start"][i]), int(d["traj_len"][i])
+        if with_trajectories and t0 >= 0:
+            traj = trajectory[t0:t0 + nt] if nt else np.zeros((0, 4), dtype=np.float32)
+        return Rollout(
+            parameters=d["parameters"][i],
+            cup_position=d["cup_position"][i],
+            reward=d["reward"][i],
+            status=statuses[code],
+            success=d["success"][i],
+            delta=d["delta"][i],
+            dist2_bottom=d["dist2_bottom"][i],
+            dist2_mid=d["dist2_mid"][i],
+            dist2_top=d["dist2_top"][i],
+            bounces=bounces,
+            release_time=d["release_time"][i],
+            release_position=d["release_position"][i],
+            release_velocity=d["release_velocity"][i],
+            final_position=d["final_position"][i],
+            end_time=d["end_time"][i],
+            peak_torque_ratio=d["peak_torque_ratio"][i],
+            saturated_time=d["saturated_time"][i],
+            flags=flags,
+            ball_trajectory=traj,
+        )
 
     def arrays(
         self,
@@ -1096,6 +1138,12 @@ class StoreReader:
                 d = self._read(group, names, n)
                 rows = np.flatnonzero(self._cup_mask(d["cup_position"][:, 1], cup))  # (n_selected,)
                 statuses = np.array(self._codes(group["status"], STATUS_NAMES), dtype=object)
+                bad = np.flatnonzero(d["status"][rows] >= len(statuses))
+                if bad.size:
+                    raise StoreError(
+                        f"rollout {int(rows[bad[0]])} of run {info.run_id} in {self.path} is damaged: status code "
+                        f"{int(d['status'][rows[bad[0]]])} is not one of the file's {len(statuses)} codes",
+                        "restore the file from a copy; the other runs may still be read with run=...")
                 for k in names:
                     parts[k].append(statuses[d[k][rows]] if k == "status" else d[k][rows])
                 parts["run"].append(np.full(rows.size, _run_index(info.run_id) or 0, dtype=np.int64))

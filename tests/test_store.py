@@ -514,3 +514,57 @@ def test_a_truncated_copy_is_refused_at_once_by_every_reader(tmp_path, fraction,
         proc = subprocess.run([sys.executable, "-m", "beerpong_core.cli", *args], capture_output=True, text=True,
                               timeout=60, env=subprocess_env)
         assert proc.returncode == 2 and "truncated" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def _corrupted(tmp_path: Path, edit) -> Path:
+    """A real store of 5 rollouts (with bounces), then one value changed with h5py as a damaged file would have it."""
+    import h5py
+
+    path = tmp_path / "damaged.h5"
+    write_run(path, [make_rollout(i) for i in range(5)])
+    with h5py.File(path, "r+") as f:
+        edit(f["runs/run-0000"], f)
+    return path
+
+
+@pytest.mark.parametrize("value", [1_000_000, -5])
+def test_a_damaged_rollout_counter_is_an_error_not_a_count(tmp_path, value):
+    """Readers trusted a corrupted n_complete: `bp store info` reported 1,000,000 or -5 rollouts."""
+    path = _corrupted(tmp_path, lambda g, f: g["n_complete"].__setitem__(0, value))
+    with open_store(path) as store, pytest.raises(StoreError) as err:
+        store.runs()
+    assert_store_error(err, "n_complete", str(value))
+
+
+@pytest.mark.parametrize("value", [0, -1, 1.9, "1"])
+def test_a_schema_version_the_format_never_had_is_refused(tmp_path, value):
+    path = _corrupted(tmp_path, lambda g, f: f.attrs.__setitem__("schema_version", value))
+    with pytest.raises(StoreError) as err:
+        open_store(path)
+    assert_store_error(err, "schema_version")
+
+
+@pytest.mark.parametrize("column, value, words", [("status", 200, ("status code 200",)),
+                                                   ("bounce_start", 10**6, ("bounce table",)),
+                                                   ("flags_len", -3, ("flag table",))])
+def test_an_impossible_stored_value_is_named_not_a_traceback(tmp_path, column, value, words):
+    import h5py
+
+    def edit(g, f):
+        ds = g[column]
+        if column == "status":  # the enum dataset refuses an unknown code: rewrite it as plain bytes
+            data = ds[:].astype(np.uint8)
+            data[2] = value
+            del g[column]
+            g.create_dataset(column, data=data, maxshape=(None,), chunks=True)
+        else:
+            ds[2] = value
+
+    path = _corrupted(tmp_path, edit)
+    with open_store(path) as store, pytest.raises(StoreError) as err:
+        store.rollouts()
+    assert_store_error(err, "rollout 2", *words)
+    if column == "status":
+        with open_store(path) as store, pytest.raises(StoreError) as err:
+            store.arrays()
+        assert_store_error(err, "rollout 2", "status code 200")
