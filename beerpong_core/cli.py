@@ -7,6 +7,7 @@ Drake, h5py and scipy are imported inside the commands that need them.
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from pathlib import Path
 from typing import Any, Sequence
@@ -128,9 +129,19 @@ def plugins_cmd(as_json: bool) -> None:
 def load_parameters(path: str, n_params: int) -> Any:
     """Parameters from a file: a JSON list, a JSON object with ``parameters``, or whitespace-separated numbers."""
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise ConfigError(f"parameter file {path!r} does not exist", "give the path of a JSON or text file")
-    text = p.read_text()
+    if p.is_dir():
+        raise ConfigError(f"parameter file {path!r} is a directory", "give the path of a JSON or text file")
+    try:
+        text = p.read_bytes()[:1_000_000].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path!r} is not a text file (byte {exc.start} is not UTF-8)",
+                          f'write {n_params} numbers as JSON, e.g. [1.25, 1.2, 0.0, ...]') from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read {path!r}: {exc.strerror or exc}", "check the path and its permissions") from None
+    if not text.strip():
+        raise ConfigError(f"parameter file {path!r} is empty", f"write {n_params} numbers, e.g. [1.25, 1.2, 0.0, ...]")
     try:
         data = json.loads(text)
     except json.JSONDecodeError:
@@ -187,6 +198,13 @@ def throw_cmd(params_file: str | None, init_seed: int | None, cup: float | None,
         params = sim.initial_parameters(np.random.default_rng(seed))
         source = f"paper initialisation, seed {seed}"
     arr = _validate_cli_params(params, sim.n_params)
+    low, high = sim.parameter_bounds()
+    outside = np.flatnonzero((arr < low) | (arr > high))
+    if outside.size:
+        i = int(outside[0])
+        raise ConfigError(f"parameter {i} = {arr[i]:g} is outside the simulator's bounds [{low[i]:g}, {high[i]:g}]"
+                          + (f" (and {outside.size - 1} more)" if outside.size > 1 else ""),
+                          "give parameters within the bounds a learner searches (bp plugins lists the simulator)")
     cup_distance = sim.default_cup if cup is None else cup
     rollout = sim.simulate(arr, sim.cup_position(cup_distance), record_trajectory=trajectory)
     if as_json:
@@ -199,10 +217,15 @@ def throw_cmd(params_file: str | None, init_seed: int | None, cup: float | None,
 def _validate_cli_params(params: Any, n: int):
     import numpy as np
 
+    if isinstance(params, (list, tuple)):
+        wrong = [i for i, x in enumerate(params) if isinstance(x, bool) or not isinstance(x, (int, float))]
+        if wrong:
+            raise ConfigError(f"parameters {wrong} are not numbers (e.g. {params[wrong[0]]!r})",
+                              f"give {n} numbers, without quotes: [1.25, 1.2, 0.0, ...]")
     try:
         arr = np.asarray(params, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError("the parameters are not numbers", f"give {n} numbers") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ConfigError("the parameters are not numbers (or too large for a float)", f"give {n} numbers") from None
     if arr.shape != (n,):
         raise ConfigError(f"expected {n} parameters, got shape {arr.shape}",
                           f"give {n} numbers laid out as [goals (3), weights of joint 1, 2, 3 (4 each)]")
@@ -220,8 +243,12 @@ def _default_out(learner: str) -> Path:
     return Path("bp-runs") / f"{learner}-{stamp}.h5"
 
 
-def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool) -> list:
-    """Rollouts of every run in ``paths``; refuses other simulator configurations unless ``allow_mixed``."""
+def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_params: int | None = None) -> list:
+    """Rollouts of every run in ``paths``; refuses other simulator configurations unless ``allow_mixed``.
+
+    Runs whose policies have another number of parameters than ``n_params`` are refused whatever
+    ``allow_mixed`` says: no learner can use them.
+    """
     from .store import open_store
 
     rollouts = []
@@ -231,6 +258,12 @@ def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool) -> l
             if not runs:
                 raise ConfigError(f"warm-start file {path!r} holds no runs", "record rollouts first (bp learn --out FILE)")
             for run in runs:
+                stored = run.metadata.get("n_params")
+                if n_params is not None and stored is not None and int(stored) != n_params:
+                    raise ConfigError(
+                        f"warm-start file {path!r}, {run.run_id}, holds rollouts of {int(stored)} parameters; "
+                        f"this simulator's policy has {n_params}",
+                        "warm-start from rollouts of the same policy (--allow-mixed-sim does not change this)")
                 other = run.metadata.get("simulator_config_hash")
                 if other != sim_hash and not allow_mixed:
                     raise ConfigError(
@@ -290,6 +323,11 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
         n_rollouts = 100
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}", "use --workers 1 (serial) or more")
+    cores = os.cpu_count() or 1
+    if workers > cores:
+        click.echo(f"warning: --workers {workers} on a machine with {cores} cores: using {cores} "
+                   "(more processes than cores only slow every one of them)", err=True)
+        workers = cores
     for name, value in (("--rollouts", n_rollouts), ("--updates", n_updates)):
         if value is not None and value < 1:
             raise ConfigError(f"{name} must be at least 1, got {value}", f"use {name} N with N >= 1")
@@ -310,7 +348,7 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
     learner.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(rng), seed)
     sim_hash = config_hash(sim.config())
     if warm:
-        prior = load_warm_start(warm, sim_hash, allow_mixed_sim)
+        prior = load_warm_start(warm, sim_hash, allow_mixed_sim, sim.n_params)
         learner.warm_start(prior)
         if not quiet:
             click.echo(f"warm start: {len(prior)} rollouts from {len(warm)} file(s)", err=True)

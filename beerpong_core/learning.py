@@ -194,5 +194,7 @@ def parse_settings(items: Sequence[str], declared: dict[str, type], owner: str) 
         if key not in declared:
             known = ", ".join(f"{k} ({t.__name__})" for k, t in declared.items()) or "none"
             raise ConfigError(f"{owner} has no hyperparameter {key!r}", f"use one of: {known}")
+        if key in out:
+            raise ConfigError(f"--set {key} is given twice", f"give each hyperparameter once (keep one of the values)")
         out[key] = _parse_value(key, value, declared[key])
     return out

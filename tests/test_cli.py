@@ -18,6 +18,7 @@ import pytest
 from click.testing import CliRunner
 
 from beerpong_core import __version__
+from beerpong_core.testing import assert_user_error
 from beerpong_core.cli import cli
 from beerpong_core.rollout import Rollout
 
@@ -282,3 +283,56 @@ def test_bp_script_throw_trajectory_json(subprocess_env):
     r = Rollout.from_dict(json.loads(res.stdout))
     assert r.ball_trajectory is not None and r.ball_trajectory.shape[1] == 4
     assert r.ball_trajectory[0, 0] == pytest.approx(r.release_time, abs=1e-6)
+
+
+@pytest.mark.parametrize("content, words", [
+    (b"\xff\xfe\x00\x01", ("not a text file",)),
+    (("[" + ",".join(["1" + "0" * 400] * 15) + "]").encode(), ("not numbers",)),
+    (b'["1.25", "1.2", "0", 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]', ("not numbers", "'1.25'")),
+    (b"[true, 1.2, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]", ("not numbers", "True")),
+    (b"", ("is empty",)),
+    (("[1e308" + ", 0" * 14 + "]").encode(), ("outside the simulator's bounds",)),
+])
+def test_throw_params_that_are_no_parameters_are_a_clear_error(tmp_path, content, words):
+    """Non-UTF-8 bytes and 400-digit integers gave tracebacks, strings and booleans were taken as numbers, an empty
+    file was 'missing', 1e308 ran as solver_failed with warnings on the terminal."""
+    pytest.importorskip("pydrake")
+    path = tmp_path / "theta.json"
+    path.write_bytes(content)
+    assert_user_error(CliRunner().invoke(cli, ["throw", "--params", str(path)]), "Error:", *words)
+
+
+def test_a_hyperparameter_given_twice_is_an_error(tmp_path):
+    pytest.importorskip("pydrake")
+    result = CliRunner().invoke(cli, ["learn", "--plugin", "fd", "--set", "n_samples=2", "--set", "n_samples=5",
+                                      "--rollouts", "2", "--out", str(tmp_path / "x.h5")])
+    assert_user_error(result, "n_samples is given twice")
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_warm_start_data_of_another_parameter_count_is_refused_even_with_allow_mixed_sim(tmp_path):
+    """--allow-mixed-sim with 18-parameter data printed 'warm start: 15 rollouts' and OSP silently dropped them."""
+    pytest.importorskip("pydrake")
+    import numpy as np
+
+    from beerpong_core.store import RolloutStore
+
+    data = tmp_path / "other_policy.h5"
+    with RolloutStore.create_run(data, learner="x", learner_params={}, scenario="static", scenario_config={},
+                                 simulator="other", simulator_config={"n": 18}, seed=0, n_params=18) as run:
+        for i in range(15):
+            run.append(Rollout(parameters=np.full(18, 0.1 * i), cup_position=np.array([0.0, 2.8, 0.8]), reward=0.1),
+                       iteration=i, sample=0)
+    result = CliRunner().invoke(cli, ["learn", "--plugin", "osp", "--warm-start", str(data), "--allow-mixed-sim",
+                                      "--rollouts", "1", "--out", str(tmp_path / "w.h5")])
+    assert_user_error(result, "18 parameters", "has 15")
+
+
+def test_more_workers_than_cores_are_capped_with_a_warning(tmp_path):
+    pytest.importorskip("pydrake")
+    import os
+
+    result = CliRunner().invoke(cli, ["learn", "--plugin", "fd", "--workers", "100", "--rollouts", "2", "--quiet",
+                                      "--json", "--out", str(tmp_path / "w.h5")])
+    assert result.exit_code == 0, result.output
+    assert f"--workers 100 on a machine with {os.cpu_count()} cores" in result.output
