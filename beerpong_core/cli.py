@@ -410,6 +410,14 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
         raise SystemExit(128 + int(signum))
 
 
+def _run_state(run) -> str:
+    if run.closed:
+        return "closed"
+    if run.error:
+        return f"ended by an error ({run.error})"
+    return "not closed (killed or still running)"
+
+
 class _Null:
     def write(self, *_: Any) -> None:
         pass
@@ -438,7 +446,7 @@ def store_info(path: str) -> None:
             m = run.metadata
             click.echo(f"{run.run_id}  {m.get('learner')}  {m.get('scenario')}  sim {m.get('simulator')} "
                        f"{m.get('simulator_config_hash')}  {run.n_rollouts} rollouts  "
-                       f"{'closed' if run.closed else 'not closed (killed or still running)'}  {m.get('start_time')}")
+                       f"{_run_state(run)}  {m.get('start_time')}")
 
 
 @store_group.command("repair")

@@ -23,9 +23,18 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from .errors import BeerpongError
 from .rollout import Rollout
 
-__all__ = ["SimulatorSpec", "Executor", "SerialExecutor", "ProcessExecutor", "make_executor"]
+__all__ = ["SimulatorSpec", "Executor", "SerialExecutor", "ProcessExecutor", "ExecutorError", "make_executor"]
+
+
+class ExecutorError(BeerpongError):
+    """A batch could not be evaluated (a worker process died); ``partial`` holds the rollouts it returned first."""
+
+    def __init__(self, problem: str, fix: str | None = None, partial: list[Rollout] | None = None) -> None:
+        super().__init__(problem, fix)
+        self.partial = list(partial or [])
 
 
 @dataclass(frozen=True)
@@ -93,12 +102,22 @@ class ProcessExecutor:
     def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False,
             stop: Callable[[], bool] | None = None) -> list[Rollout]:
         jobs = [(np.asarray(p), np.asarray(c), record_trajectory) for p, c in zip(params, cups)]
-        futures = [self._pool.submit(_simulate_one, job) for job in jobs]
-        out = []
-        for fut in futures:  # in order; after a stop, keep what has finished and drop the rest
-            if stop is not None and stop() and not fut.done():
-                break
-            out.append(fut.result())
+        out: list[Rollout] = []
+        try:
+            futures = [self._pool.submit(_simulate_one, job) for job in jobs]
+            for fut in futures:  # in order; after a stop, keep what has finished and drop the rest
+                if stop is not None and stop() and not fut.done():
+                    break
+                out.append(fut.result())
+        except cf.process.BrokenProcessPool:
+            lost = len(jobs) - len(out)
+            raise ExecutorError(
+                f"a worker process died (killed, or out of memory) while simulating a batch of {len(jobs)}: the "
+                f"{lost} rollouts of that batch not yet returned are lost; the run ends here, every rollout "
+                "returned before is stored",
+                "run again (with fewer --workers if memory is short); a new run can be added to the same file",
+                partial=out,
+            ) from None
         for fut in futures[len(out):]:
             fut.cancel()
         return out

@@ -22,6 +22,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .errors import ConfigError
+from .executors import ExecutorError
 from .rollout import Rollout
 
 __all__ = ["LearnResult", "run_learning", "parse_settings"]
@@ -81,6 +82,14 @@ def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None,
     k = 0
     stop = _StopFlag()
 
+    def keep(rollouts: list[Rollout]) -> None:
+        for j, r in enumerate(rollouts):
+            if writer is not None:
+                writer.append(r, iteration=result.n_updates, sample=j)
+            result.rollouts.append(r)
+            if on_rollout is not None:
+                on_rollout(k + j, r)
+
     def one_batch() -> bool:
         """Run one ask/evaluate/store/tell round; False when the run is complete."""
         nonlocal k
@@ -92,13 +101,12 @@ def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None,
         # the last batch is cut to the requested number of rollouts (and then not told: the run is over)
         batch = asked if n_rollouts is None else asked[: n_rollouts - k]
         cups = np.array([simulator.cup_position(scenario.cup_distance(k + j)) for j in range(len(batch))])
-        rollouts = executor.map(batch, cups, record_trajectory, lambda: stop.set)  # in order; a prefix on Ctrl-C
-        for j, r in enumerate(rollouts):
-            if writer is not None:
-                writer.append(r, iteration=result.n_updates, sample=j)
-            result.rollouts.append(r)
-            if on_rollout is not None:
-                on_rollout(k + j, r)
+        try:
+            rollouts = executor.map(batch, cups, record_trajectory, lambda: stop.set)  # in order; a prefix on Ctrl-C
+        except ExecutorError as exc:  # a worker died: store what it returned first, then end the run with the error
+            keep(exc.partial)
+            raise
+        keep(rollouts)
         k += len(rollouts)
         if len(rollouts) == len(asked) and not stop.set:
             learner.tell(rollouts)

@@ -38,6 +38,7 @@ import ctypes
 import datetime
 import hashlib
 import json
+import math
 import operator
 import os
 import socket
@@ -184,6 +185,8 @@ _TABLE_ROWS = {
 # Bookkeeping datasets (shape (1,)): not rollout data.
 _N_COMPLETE = "n_complete"
 _CLOSED = "closed"
+_ERROR = "error"  # (k,) uint8: the message of the error that ended the run (added in beerpong-core 0.2)
+_CLOSED_NORMALLY, _ENDED_BY_ERROR = 1, 2
 # Run attributes holding JSON text.
 _JSON_ATTRS = ("learner_params", "scenario_config", "simulator_config", "extra")
 
@@ -605,6 +608,7 @@ class RunWriter:
                 "store rollouts of one policy per run: create a new run with n_params="
                 f"{rollout.parameters.size} for this policy",
             )
+        self._refuse_impossible(rollout)
         # Encode everything before the first write, so a bad rollout writes nothing.
         status = _STATUS_CODE[rollout.status]
         bodies = np.array([_BODY_CODE[b.body] for b in rollout.bounces], dtype=np.uint8)  # (n_bounces,)
@@ -661,6 +665,30 @@ class RunWriter:
             "flags": rows["flags"] + flags.size,
         }
 
+    def _refuse_impossible(self, rollout: Rollout) -> None:
+        """StoreError for a rollout no correct simulator returns: the run stops there, the rows before it kept.
+
+        A reward outside [0, 1] or not finite, a cup position that is not
+        finite, or parameters that are not finite although the status says
+        ``ok``: a bug in the simulator plugin, named in the message.  The run
+        stops rather than storing data that a learner or a later warm start
+        would take for real.
+        """
+        problems = []
+        if not (math.isfinite(rollout.reward) and 0.0 <= rollout.reward <= 1.0):
+            problems.append(f"reward {rollout.reward!r} (the paper's reward lies in [0, 1])")
+        if not np.all(np.isfinite(rollout.cup_position)):
+            problems.append(f"cup position {rollout.cup_position.tolist()}")
+        if rollout.status == "ok" and not np.all(np.isfinite(rollout.parameters)):
+            problems.append("non-finite parameters with status 'ok'")
+        if problems:
+            plugin = _attr_str(self._group.attrs.get("simulator", "?"))
+            raise StoreError(
+                f"simulator plugin {plugin!r} returned an impossible rollout ({'; '.join(problems)}); it was not "
+                f"stored and the run stops here, its {self.n_rollouts} earlier rollouts kept",
+                f"this is a bug in the {plugin!r} simulator plugin: report it to its authors",
+            )
+
     def _write_flat(self, name: str, start: int, data: np.ndarray) -> None:
         """Write ``data`` at rows ``start ..`` of flat table ``name``, growing it as needed."""
         ds = self._ds[name]
@@ -670,12 +698,18 @@ class RunWriter:
         if data.shape[0]:
             ds[start:end] = data
 
-    def close(self) -> None:
-        """Mark the run closed, close the file and release the writer lock (idempotent)."""
+    def close(self, error: str | None = None) -> None:
+        """Mark the run closed (or ended by ``error``), close the file and release the writer lock (idempotent)."""
         if self._file is None:
             return
         try:
-            self._closed[0] = 1
+            if error is not None and _ERROR in self._group:
+                message = np.frombuffer(error.encode("utf-8")[:10_000], dtype=np.uint8)
+                ds = self._group[_ERROR]
+                ds.resize(message.size, axis=0)
+                ds[:] = message
+                self._file.flush()
+            self._closed[0] = _CLOSED_NORMALLY if error is None else _ENDED_BY_ERROR
             self._file.flush()
             self._file.close()
         finally:
@@ -688,7 +722,15 @@ class RunWriter:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.close()
+        if exc is None or isinstance(exc, (KeyboardInterrupt, GeneratorExit)):
+            self.close()
+            return
+        try:
+            self.close(error=f"{type(exc).__name__}: {exc}".strip())
+        except Exception:  # the file itself failed (a full disk): the error being raised is the one to see
+            if self._file is not None:
+                self._file = None
+                self._lock.release()
 
     def __repr__(self) -> str:
         state = "closed" if self._file is None else "open"
@@ -719,9 +761,13 @@ def _create_run_group(f: h5py.File, attrs: Mapping[str, Any], n_params: int) -> 
         elif col.name == "bounces_body":
             ds.attrs["codes"] = json.dumps(list(BODY_NAMES))
     # The counters last: a run group is complete once n_complete exists.
+    error = group.create_dataset(_ERROR, shape=(0,), maxshape=(None,), chunks=(256,), dtype="u1")
+    error.attrs["units"] = "UTF-8 bytes"
+    error.attrs["description"] = "the message of the error that ended the run (closed = 2); empty otherwise"
     closed = group.create_dataset(_CLOSED, shape=(1,), maxshape=(1,), chunks=(1,), dtype="u1")
-    closed.attrs["units"] = "bool"
-    closed.attrs["description"] = "1 once the writer closed the run normally; 0 while written or after a crash"
+    closed.attrs["units"] = "code"
+    closed.attrs["description"] = ("1 once the writer closed the run normally; 2 if an error ended it (message in "
+                                   "'error'); 0 while written or after a crash")
     done = group.create_dataset(_N_COMPLETE, shape=(1,), maxshape=(1,), chunks=(1,), dtype="i8")
     done.attrs["units"] = "count"
     done.attrs["description"] = "rows of the per-rollout datasets that are complete; read only these"
@@ -869,7 +915,8 @@ class RunInfo:
     run_id: str
     metadata: dict[str, Any] = field(repr=False)
     n_rollouts: int
-    closed: bool = False  # the writer finished normally (False while written, or after a crash)
+    closed: bool = False  # the writer finished normally (False while written, after a crash, or after an error)
+    error: str | None = None  # the error that ended the run, if one did (its rollouts until then are stored)
 
 
 RunSelector = str | int | Iterable[str | int] | None
@@ -931,7 +978,15 @@ class StoreReader:
                 "its n_complete counter is damaged",
                 "restore the file from a copy (the rows themselves may be intact: h5py can read them)",
             )
-        return RunInfo(run_id=run_id, metadata=meta, n_rollouts=n, closed=bool(closed[0]))
+        code = int(closed[0])
+        error = None
+        if code == _ENDED_BY_ERROR:
+            error = "an error (message not stored)"
+            if _ERROR in group:
+                ds = group[_ERROR]
+                ds.refresh()
+                error = ds[:].tobytes().decode("utf-8", errors="replace") or error
+        return RunInfo(run_id=run_id, metadata=meta, n_rollouts=n, closed=code == _CLOSED_NORMALLY, error=error)
 
     def runs(self) -> list[RunInfo]:
         """Every run in the file, in order, with its current number of complete rollouts."""

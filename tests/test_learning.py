@@ -18,6 +18,7 @@ through click's ``CliRunner`` except where a signal has to reach it.
 from __future__ import annotations
 
 import math
+import os
 
 import json
 import shutil
@@ -511,3 +512,37 @@ def test_warm_start_from_a_store_of_this_simulator_is_accepted(power_run, tmp_pa
         prior = store.rollouts()
     # OSP plans from the prior: its first throw is not one of the stored parameter vectors
     assert all(not np.array_equal(rollouts[0].parameters, r.parameters) for r in prior)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out.extend(int(x) for x in text)
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to find the worker processes")
+def test_a_killed_worker_ends_the_run_with_a_clear_error_recorded_in_the_store(tmp_path, subprocess_env):
+    """SIGKILL of one --workers 2 process gave a BrokenProcessPool traceback and a run marked closed, as if it had
+    finished; the rollouts of that batch were lost without a word."""
+    out = tmp_path / "workers.h5"
+    proc = _start_learning(out, subprocess_env, "--workers", "2")
+    try:
+        _wait_for_rollouts(proc, out, 25)
+        workers = _children(proc.pid)
+        assert workers, "no worker processes found"
+        os.kill(workers[-1], signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = stderr.decode()
+    assert proc.returncode == 2, text
+    assert "a worker process died" in text and "are lost" in text and "Traceback" not in text, text
+    with open_store(out) as store:
+        (run,) = store.runs()
+        rollouts = store.rollouts()
+    assert not run.closed and "a worker process died" in run.error
+    assert run.n_rollouts == len(rollouts) >= 25
+    _check_sane(rollouts)

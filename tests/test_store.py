@@ -121,6 +121,7 @@ def assert_store_error(excinfo: pytest.ExceptionInfo[BaseException], *words: str
 # ------------------------------------------------------------- round trip
 f64 = st.floats(allow_nan=True, allow_infinity=True)
 vec3 = st.lists(f64, min_size=3, max_size=3)
+finite3 = st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=3, max_size=3)
 bounces = st.builds(Bounce, time=f64, position=vec3, body=st.sampled_from(BODIES))
 trajectories = st.one_of(
     st.none(),
@@ -137,8 +138,8 @@ def rollout_lists(draw: st.DrawFn) -> tuple[int, list[Rollout]]:
         st.builds(
             Rollout,
             parameters=st.lists(f64, min_size=n_params, max_size=n_params),
-            cup_position=vec3,
-            reward=f64,
+            cup_position=finite3,  # what the store accepts: a finite cup, a reward in [0, 1] (see below)
+            reward=st.floats(0.0, 1.0),
             status=st.sampled_from(sorted(STATUSES)),
             success=st.booleans(),
             delta=f64,
@@ -151,9 +152,12 @@ def rollout_lists(draw: st.DrawFn) -> tuple[int, list[Rollout]]:
             release_velocity=vec3,
             final_position=vec3,
             end_time=f64,
+            peak_torque_ratio=f64,
+            saturated_time=f64,
             flags=st.lists(st.text(max_size=12), max_size=4).map(tuple),
             ball_trajectory=trajectories,
-        ),
+        ).map(lambda r: r if r.status != "ok" or np.all(np.isfinite(r.parameters))
+              else r.replace(status="invalid_parameters")),
         min_size=1, max_size=4,
     ))
     return n_params, rollouts
@@ -568,3 +572,38 @@ def test_an_impossible_stored_value_is_named_not_a_traceback(tmp_path, column, v
         with open_store(path) as store, pytest.raises(StoreError) as err:
             store.arrays()
         assert_store_error(err, "rollout 2", "status code 200")
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"reward": float("nan")}, "reward nan"), ({"reward": float("inf")}, "reward inf"), ({"reward": 42.0}, "reward 42"),
+    ({"reward": -1.0}, "reward -1"), ({"cup_position": [0.0, float("nan"), 0.8]}, "cup position"),
+    ({"parameters": [float("nan")] * 15}, "non-finite parameters"),
+])
+def test_an_impossible_rollout_is_refused_with_the_plugin_named_and_the_run_records_why(tmp_path, change, words):
+    """The store wrote NaN, inf, 42 and -1 rewards and NaN parameters with status ok."""
+    path = tmp_path / "s.h5"
+    with pytest.raises(StoreError) as err:
+        with RolloutStore.create_run(path, **{**RUN_KW, "simulator": "buggy-sim"}) as run:
+            run.append(make_rollout(0), iteration=0, sample=0)
+            run.append(make_rollout(1).replace(status="ok", **change), iteration=0, sample=1)
+    assert_store_error(err, "buggy-sim", words, "1 earlier rollouts kept")
+    with open_store(path) as store:
+        (info,) = store.runs()
+        assert store.rollouts(with_trajectories=True) == [make_rollout(0)]
+    assert not info.closed and "buggy-sim" in info.error  # ended by the error, not finished normally
+
+
+def test_a_run_ended_by_an_error_records_it_and_an_old_run_reads_without_it(tmp_path):
+    path = tmp_path / "s.h5"
+    with pytest.raises(RuntimeError):
+        with RolloutStore.create_run(path, **RUN_KW) as run:
+            run.append(make_rollout(0), iteration=0, sample=0)
+            raise RuntimeError("worker 3 died")
+    with RolloutStore.create_run(path, **RUN_KW) as run:
+        run.append(make_rollout(1), iteration=0, sample=0)
+    with h5py.File(path, "r+") as f:  # a run written before the error dataset existed
+        del f["runs/run-0001/error"]
+    with open_store(path) as store:
+        first, second = store.runs()
+    assert first.error == "RuntimeError: worker 3 died" and not first.closed and first.n_rollouts == 1
+    assert second.error is None and second.closed
