@@ -369,6 +369,9 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
                                      n_params=sim.n_params,
                                      extra={"warm_start": list(warm), "gp_model": gp_model, "workers": workers}) as writer:
             run_id = writer.run_id
+            if writer.recovered:
+                click.echo(f"recovered {out_path}: a writer had been killed while writing it; every rollout it "
+                           f"stored is kept, and this run is added as {run_id}", err=True)
             with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=None if not quiet else _Null(),
                                    show_eta=True, show_pos=True,
                                    item_show_func=lambda _: f"best {state['best']:.3f} last {state['last']:.3f} "

@@ -582,6 +582,7 @@ class RunWriter:
         self.path = path
         self.run_id: str = group.name.rsplit("/", 1)[-1]
         self.n_params = n_params
+        self.recovered = False  # the file was left by a killed writer and recovered before this run (create_run)
         self._ds: dict[str, h5py.Dataset] = {c.name: group[c.name] for c in _COLUMNS}
         self._n_complete: h5py.Dataset = group[_N_COMPLETE]  # (1,) int64
         self._closed: h5py.Dataset = group[_CLOSED]  # (1,) uint8
@@ -845,10 +846,19 @@ class RolloutStore:
 
         lock = _WriterLock(p)
         created: Path | None = None  # the temporary file of a new store
+        recovered = False
+        _remove_stale_creating_files(p)
         if p.exists():
             _existing_file(p)
             _require_hdf5(p)
             _require_complete(p)
+            # A file a killed writer left (its consistency flags still set) is recovered here, as
+            # `bp store repair` would: the writer lock is the kernel's, so a free lock means nobody writes it.
+            if not _opens_plainly(p) and not _WriterLock.held_elsewhere(p):
+                try:
+                    recovered = repair(p)
+                except StoreError:
+                    pass  # not a killed writer's file: the checks below say what it is
             # Probe read-only first (before taking the lock, which the probe would
             # mistake for a live writer), so a foreign file is never opened for writing.
             with _open_for_read(p, wait) as probe:
@@ -894,7 +904,9 @@ class RolloutStore:
             if created is not None:
                 created.unlink(missing_ok=True)
             raise
-        return RunWriter(f, group, lock, p, int(n_params))
+        writer = RunWriter(f, group, lock, p, int(n_params))
+        writer.recovered = recovered
+        return writer
 
     @staticmethod
     def open(path: str | os.PathLike[str], *, wait: float = 5.0) -> "StoreReader":
@@ -1298,6 +1310,22 @@ def _clear_status_flags(path: Path) -> None:
             raise RuntimeError("H5Fincrement_filesize failed")
     finally:
         fid.close()
+
+
+def _remove_stale_creating_files(path: Path) -> None:
+    """Delete ``.NAME.creating-PID`` files of writers that were killed while creating the store ``path``."""
+    for tmp in path.parent.glob(f".{path.name}.creating-*"):
+        pid = tmp.name.rsplit("-", 1)[-1]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+            continue  # that process still lives (it may be creating the file right now)
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue  # alive, another user's
+        tmp.unlink(missing_ok=True)
 
 
 def _opens_plainly(path: Path) -> bool:

@@ -315,12 +315,16 @@ def test_sigkilled_writer_leaves_every_reported_rollout(tmp_path: Path, kill_aft
         assert list(store.arrays()["iteration"]) == [i // 10 for i in range(info.n_rollouts)]
     n = info.n_rollouts
 
-    # A plain HDF5 reader refuses the file until its flags are cleared; so does a new writer.
+    # A plain HDF5 reader refuses the file until its flags are cleared; a new writer recovers it itself (below,
+    # on a copy; here `bp store repair` does it by hand).
     with pytest.raises(OSError, match="already open for write"):
         h5py.File(path, "r")
-    with pytest.raises(StoreError) as exc:
-        RolloutStore.create_run(path, **RUN_KW)
-    assert_store_error(exc, "killed", f"bp store repair {path}", "h5clear")
+    copy = tmp_path / "killed-copy.h5"
+    copy.write_bytes(path.read_bytes())
+    with RolloutStore.create_run(copy, **RUN_KW) as run:
+        assert run.recovered and run.run_id == "run-0001"
+    with open_store(copy) as store:
+        assert store.rollouts(run=0, with_trajectories=True) == [make_rollout(i) for i in range(n)]
 
     size = path.stat().st_size
     assert repair(path) is True
@@ -607,3 +611,66 @@ def test_a_run_ended_by_an_error_records_it_and_an_old_run_reads_without_it(tmp_
         first, second = store.runs()
     assert first.error == "RuntimeError: worker 3 died" and not first.closed and first.n_rollouts == 1
     assert second.error is None and second.closed
+
+
+def _kill_while_adding_a_run(path: Path) -> None:
+    """A real writer process killed while it adds a run to ``path`` (before its switch to SWMR mode)."""
+    code = (
+        "import h5py, sys, time\n"
+        "f = h5py.File(sys.argv[1], 'r+', libver=('v110', 'latest'))\n"
+        "f['runs'].create_group('run-0001')\n"
+        "f.flush()\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+
+
+@pytest.mark.parametrize("kill", ["while adding a run", "while appending (SWMR)"])
+def test_the_next_writer_recovers_a_killed_writers_file_and_appends(tmp_path: Path, kill: str) -> None:
+    """After a crash the next writer asked the user to run `bp store repair`; the kernel's lock says nobody writes."""
+    path = tmp_path / "crashed.h5"
+    write_run(path, [make_rollout(0), make_rollout(1)])
+    if kill == "while adding a run":
+        _kill_while_adding_a_run(path)
+    else:
+        proc = start_writer(path, limit=-1)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            with open_store(path) as store:
+                if len(store.runs()) == 2 and store.runs()[1].n_rollouts >= 3:
+                    break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    with RolloutStore.create_run(path, **RUN_KW) as run:
+        assert run.recovered
+        run.append(make_rollout(5), iteration=0, sample=0)
+    with open_store(path) as store:
+        runs = store.runs()
+        assert store.rollouts(run="run-0000", with_trajectories=True) == [make_rollout(0), make_rollout(1)]
+        assert store.rollouts(run=runs[-1].run_id) == [make_rollout(5).replace(ball_trajectory=None)]
+    with h5py.File(path, "r"):  # and plain HDF5 readers open it again
+        pass
+    with RolloutStore.create_run(path, **RUN_KW) as run:  # a clean file needs no recovery
+        assert not run.recovered
+
+
+def test_a_writer_killed_while_creating_a_store_leaves_no_hidden_file_behind(tmp_path: Path) -> None:
+    path = tmp_path / "new.h5"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".new.h5.creating-{dead.pid}"
+    stale.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 22000)  # what a writer killed during creation leaves
+    living = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    busy = tmp_path / f".new.h5.creating-{living.pid}"  # a writer that is creating the file right now
+    busy.write_bytes(b"")
+    try:
+        write_run(path, [make_rollout(0)])
+        assert not stale.exists() and busy.exists()
+    finally:
+        living.kill()
+        living.wait()
