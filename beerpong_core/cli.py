@@ -51,6 +51,7 @@ class BpGroup(click.Group):
         except BeerpongError as exc:
             raise UserError(exc) from None
 
+
     _plugins_loaded = False
 
     def _load_plugin_commands(self) -> None:
@@ -463,8 +464,37 @@ def store_repair(path: str) -> None:
 
 # ------------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``bp`` script."""
-    cli.main(args=argv, prog_name="bp")
+    """Entry point of the ``bp`` script.
+
+    Ctrl-C before a command's own handling is in place (while pydrake is imported, say) can surface as
+    click's "Aborted!" or as an ImportError from an extension module whose initialisation it interrupted;
+    either way the user pressed Ctrl-C: say "(interrupted)" and exit 130, as a shell expects.
+    """
+    import signal
+
+    pressed = []
+
+    def on_sigint(signum, frame):
+        pressed.append(signum)
+        raise KeyboardInterrupt
+
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, on_sigint)
+    try:
+        cli.main(args=argv, prog_name="bp", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        raise SystemExit(exc.exit_code) from None
+    except click.ClickException as exc:
+        exc.show()
+        raise SystemExit(exc.exit_code) from None
+    except (KeyboardInterrupt, click.exceptions.Abort):
+        click.echo("(interrupted)", err=True)
+        raise SystemExit(130) from None
+    except Exception:
+        if pressed:
+            click.echo("(interrupted)", err=True)
+            raise SystemExit(130) from None
+        raise
 
 
 if __name__ == "__main__":  # pragma: no cover

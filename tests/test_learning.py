@@ -546,3 +546,22 @@ def test_a_killed_worker_ends_the_run_with_a_clear_error_recorded_in_the_store(t
     assert not run.closed and "a worker process died" in run.error
     assert run.n_rollouts == len(rollouts) >= 25
     _check_sane(rollouts)
+
+
+def test_ctrl_c_in_the_first_moments_is_a_clean_interrupt(tmp_path, subprocess_env):
+    """Ctrl-C within the first second printed click's 'Aborted!' (or a traceback) instead of '(interrupted)'."""
+    outcomes = []
+    for delay in (0.3, 0.6, 0.9):
+        out = tmp_path / f"early{delay}.h5"
+        proc = _start_learning(out, subprocess_env)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+        text = stderr.decode()
+        outcomes.append((delay, proc.returncode, text))
+        assert proc.returncode == 130, (delay, text)
+        assert "Aborted!" not in text and "Traceback" not in text, (delay, text)
+        assert "(interrupted)" in text or "interrupted" in stdout.decode(), (delay, text)
+        if out.exists():  # whatever was written is a readable store
+            with open_store(out) as store:
+                store.runs()
