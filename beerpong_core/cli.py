@@ -358,7 +358,7 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
             raise ConfigError(f"--gp is for learners with a GP model; {learner_name!r} has none", "drop --gp or use --plugin osp")
         learner.load_model(gp_model)
     out_path = Path(out) if out is not None else _default_out(learner_name)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+    _make_out_directory(out_path)
     total = n_rollouts if n_rollouts is not None else n_updates * int(getattr(learner, "batch_size", 1))
     spec = SimulatorSpec(sim_name)
     executor = make_executor(spec, sim, workers)
@@ -412,6 +412,19 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
             click.echo(f"stopped by {signal.Signals(signum).name}; the run is closed, every finished rollout stored",
                        err=True)
         raise SystemExit(128 + int(signum))
+
+
+def _make_out_directory(out_path: Path) -> None:
+    """Create ``--out``'s directory, or say in one line why it cannot be (never a traceback)."""
+    try:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        blocking = next((p for p in [*reversed(out_path.parent.parents), out_path.parent] if p.is_file()), None)
+        if blocking is not None:
+            raise ConfigError(f"--out {str(out_path)!r} lies under {str(blocking)!r}, which is a file",
+                              "give --out a path in a directory") from None
+        raise ConfigError(f"cannot create the directory {str(out_path.parent)!r} for --out: {exc.strerror or exc}",
+                          "give --out a path in a directory you can write to") from None
 
 
 def _run_state(run) -> str:

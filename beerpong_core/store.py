@@ -348,7 +348,15 @@ def _check_root(f: h5py.File, path: Path) -> int:
             f"{path} is an HDF5 file but not a beerpong rollout store (no root attribute format={FORMAT!r})",
             "pass a file written by beerpong, or a new file name to create a store",
         )
-    return _check_schema(f.attrs["schema_version"], f"{path}")
+    version = _check_schema(f.attrs["schema_version"], f"{path}")
+    runs = f.get("runs")
+    if runs is not None and not isinstance(runs, h5py.Group):
+        raise StoreError(
+            f"{path} has the store's root attributes, but its /runs is a {type(runs).__name__.lower()}, not a group "
+            "of runs: it was not written by beerpong, or was edited",
+            "pass a store written by beerpong (or a new file name to create one)",
+        )
+    return version
 
 
 def _check_schema(value: Any, where: str) -> int:

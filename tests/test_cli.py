@@ -336,3 +336,26 @@ def test_more_workers_than_cores_are_capped_with_a_warning(tmp_path):
                                       "--json", "--out", str(tmp_path / "w.h5")])
     assert result.exit_code == 0, result.output
     assert f"--workers 100 on a machine with {os.cpu_count()} cores" in result.output
+
+
+def test_out_paths_that_cannot_be_a_store_are_a_clear_error(tmp_path):
+    """--out under a regular file, or in a directory that cannot be made, gave tracebacks; so did an HDF5 file with
+    the store's attributes whose /runs is a dataset (in bp learn and bp store info)."""
+    pytest.importorskip("pydrake")
+    import h5py
+
+    (tmp_path / "text.txt").write_text("notes\n")
+    for out, words in ((tmp_path / "text.txt" / "x.h5", ("which is a file",)),
+                       (tmp_path / "text.txt" / "sub" / "x.h5", ("which is a file",)),
+                       (Path("/proc/no-such-dir/x.h5"), ("cannot create the directory",))):
+        assert_user_error(CliRunner().invoke(cli, ["learn", "--plugin", "fd", "--rollouts", "2", "--out", str(out)]),
+                          *words)
+    weird = tmp_path / "weird.h5"
+    with h5py.File(weird, "w") as f:
+        f.attrs["format"] = "beerpong-rollouts"
+        f.attrs["schema_version"] = 1
+        f["runs"] = [1, 2, 3]
+    before = weird.read_bytes()
+    for args in (["store", "info", str(weird)], ["learn", "--plugin", "fd", "--rollouts", "2", "--out", str(weird)]):
+        assert_user_error(CliRunner().invoke(cli, args), "/runs is a dataset")
+    assert weird.read_bytes() == before
