@@ -371,8 +371,8 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
                                      extra={"warm_start": list(warm), "gp_model": gp_model, "workers": workers}) as writer:
             run_id = writer.run_id
             if writer.recovered:
-                click.echo(f"recovered {out_path}: a writer had been killed while writing it; every rollout it "
-                           f"stored is kept, and this run is added as {run_id}", err=True)
+                click.echo(f"recovered {out_path}: its last writer stopped without closing it (killed, or its disk "
+                           f"full); every rollout it stored is kept, and this run is added as {run_id}", err=True)
             with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=None if not quiet else _Null(),
                                    show_eta=True, show_pos=True,
                                    item_show_func=lambda _: f"best {state['best']:.3f} last {state['last']:.3f} "
@@ -499,6 +499,10 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(exc.exit_code) from None
     except click.ClickException as exc:
         exc.show()
+        from .store import exit_after_write_failure, write_failed
+
+        if write_failed():  # a full disk: HDF5 cannot close the file; its finished rows are on disk already
+            exit_after_write_failure(exc.exit_code)
         raise SystemExit(exc.exit_code) from None
     except (KeyboardInterrupt, click.exceptions.Abort):
         click.echo("(interrupted)", err=True)

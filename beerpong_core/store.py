@@ -319,6 +319,35 @@ def _hdf5_end_of_allocation(path: Path) -> int | None:
     return offset + base + eof if base == 0 else base + eof
 
 
+_LOST_WRITE = 1 << 16  # bytes: at most what one failed append (its chunks and metadata, measured 1.9 KB) leaves unwritten
+
+
+def _superblock_flags(path: Path) -> int | None:
+    """The superblock's file-consistency flags (bit 0: open for writing, bit 2: for SWMR writing), or None."""
+    with path.open("rb") as fh:
+        head = fh.read(64)
+    if not head.startswith(_HDF5_SIGNATURE):
+        return None
+    version = head[8]
+    if version in (2, 3):
+        return head[11]
+    if version in (0, 1):
+        return int.from_bytes(head[20:24], "little")
+    return None
+
+
+def _stopped_writing(path: Path, missing: int) -> bool:
+    """Whether a file shorter than its superblock says is a writer's whose last write failed, not a cut copy.
+
+    The writer still had it open (consistency flags set) and less than one
+    append's worth is missing: a full disk or a file-size limit stopped it
+    mid-append.  Every append it completed was flushed before, so those rows
+    are on disk.  (A truncated copy of a closed store has its flags clear.)
+    """
+    flags = _superblock_flags(path)
+    return flags is not None and bool(flags & 1) and missing <= _LOST_WRITE
+
+
 def _require_complete(path: Path) -> None:
     """StoreError if ``path`` is shorter than its superblock says (a truncated copy, a file cut short).
 
@@ -332,6 +361,8 @@ def _require_complete(path: Path) -> None:
         size = path.stat().st_size
     except OSError as exc:
         raise StoreError(f"cannot read {path}: {exc.strerror or exc}", "check the file's permissions") from None
+    if end is not None and size < end and _stopped_writing(path, end - size):
+        return  # a writer's last write failed (a full disk): what it completed before is there, readable
     if end is not None and size < end:
         raise StoreError(
             f"{path} is truncated: it has {size:,} bytes, its HDF5 superblock says {end:,} "
@@ -494,6 +525,41 @@ def _open_error(path: Path, kind: str, exc: OSError) -> StoreError:
 _H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError)  # what h5py raises for damaged files
 
 
+_ABANDONED: list = []  # handles of files whose writes failed (RunWriter._abandon): never closed nor freed
+
+
+def _disk_error(exc: BaseException, what: str, then: str) -> StoreError:
+    """A failed HDF5 write as one line: which limit stopped it (from the errno in HDF5's message), and the fix."""
+    text = str(exc)
+    if "errno = 28" in text or "No space left" in text:
+        why, fix = "the disk is full", "free disk space (or give --out a file on another disk), "
+    elif "errno = 27" in text or "File too large" in text:
+        why, fix = ("the file reached the size limit of this process (ulimit -f) or its file system",
+                    "raise the limit (or give --out a file on another file system), ")
+    else:
+        why, fix = f"writing failed ({text.splitlines()[0] if text else type(exc).__name__})", "check the disk, "
+    return StoreError(f"{why}: {what}", fix + then)
+
+
+def write_failed() -> bool:
+    """Whether a store write of this process failed (a full disk): see :func:`exit_after_write_failure`."""
+    return bool(_ABANDONED)
+
+
+def exit_after_write_failure(code: int) -> None:
+    """End the process at once with ``code``, without HDF5's teardown of a file it can no longer write.
+
+    The file's last complete state is already on disk (every finished append
+    was flushed); HDF5's own close would only retry the failed write and can
+    crash the process.
+    """
+    import sys
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 class _Corrupt(Exception):
     """A stored value that no writer of this format produces (an index outside its table, an unknown code)."""
 
@@ -591,6 +657,7 @@ class RunWriter:
         self.run_id: str = group.name.rsplit("/", 1)[-1]
         self.n_params = n_params
         self.recovered = False  # the file was left by a killed writer and recovered before this run (create_run)
+        self._failed: StoreError | None = None  # a write failed (a full disk): nothing more is written
         self._ds: dict[str, h5py.Dataset] = {c.name: group[c.name] for c in _COLUMNS}
         self._n_complete: h5py.Dataset = group[_N_COMPLETE]  # (1,) int64
         self._closed: h5py.Dataset = group[_CLOSED]  # (1,) uint8
@@ -654,25 +721,36 @@ class RunWriter:
             "traj_start": -1 if traj is None else rows["trajectory"],
             "traj_len": 0 if traj is None else traj.shape[0],
         }
-        for name, value in values.items():
-            ds = self._ds[name]
-            ds.resize(i + 1, axis=0)
-            ds[i] = value
-        self._write_flat("bounces_time", rows["bounce"], bounce_times)
-        self._write_flat("bounces_position", rows["bounce"], bounce_pos)
-        self._write_flat("bounces_body", rows["bounce"], bodies)
-        self._write_flat("flags_json", rows["flags"], flags)
-        if traj is not None:
-            self._write_flat("trajectory", rows["trajectory"], traj)
-        self._file.flush()  # all rows on disk before the counter says they exist
-        self._n_complete[0] = i + 1
-        self._n_complete.flush()
+        if self._failed is not None:
+            raise self._failed
+        try:
+            for name, value in values.items():
+                ds = self._ds[name]
+                ds.resize(i + 1, axis=0)
+                ds[i] = value
+            self._write_flat("bounces_time", rows["bounce"], bounce_times)
+            self._write_flat("bounces_position", rows["bounce"], bounce_pos)
+            self._write_flat("bounces_body", rows["bounce"], bodies)
+            self._write_flat("flags_json", rows["flags"], flags)
+            if traj is not None:
+                self._write_flat("trajectory", rows["trajectory"], traj)
+            self._file.flush()  # all rows on disk before the counter says they exist
+            self._n_complete[0] = i + 1
+            self._n_complete.flush()
+        except (OSError, RuntimeError) as exc:
+            self._failed = self._write_failure(exc, i)
+            raise self._failed from None
         self._rows = {
             "rollout": i + 1,
             "bounce": rows["bounce"] + len(bodies),
             "trajectory": rows["trajectory"] + (0 if traj is None else traj.shape[0]),
             "flags": rows["flags"] + flags.size,
         }
+
+    def _write_failure(self, exc: BaseException, row: int) -> StoreError:
+        """The one-line error for a write that failed; the file is written no more from here on."""
+        return _disk_error(exc, f"rollout {row + 1} could not be written to {self.path}; the {row} rollouts before "
+                                "it are stored and readable", "then run again: a new run is added to the file")
 
     def _refuse_impossible(self, rollout: Rollout) -> None:
         """StoreError for a rollout no correct simulator returns: the run stops there, the rows before it kept.
@@ -711,6 +789,9 @@ class RunWriter:
         """Mark the run closed (or ended by ``error``), close the file and release the writer lock (idempotent)."""
         if self._file is None:
             return
+        if self._failed is not None:  # the disk refused a write: any further flush would fail (and HDF5 may crash)
+            self._abandon()
+            return
         try:
             if error is not None and _ERROR in self._group:
                 message = np.frombuffer(error.encode("utf-8")[:10_000], dtype=np.uint8)
@@ -724,6 +805,19 @@ class RunWriter:
         finally:
             self._file = None
             self._lock.release()
+
+    def _abandon(self) -> None:
+        """Let go of the file without flushing it again (its last complete state is on disk) and of the lock.
+
+        HDF5 cannot close a file whose writes fail: every close, and every
+        deallocation of its dataset handles, retries the write and fails
+        (measured: tracebacks from h5py's finalisers, then a segmentation
+        fault at exit).  So the handles are kept alive (``_ABANDONED``) and a
+        process that must end cleanly ends with :func:`exit_after_write_failure`.
+        """
+        _ABANDONED.append((self._file, self._ds, self._group, self._n_complete, self._closed))
+        self._file = None
+        self._lock.release()
 
     def __enter__(self) -> "RunWriter":
         return self
@@ -855,6 +949,7 @@ class RolloutStore:
         lock = _WriterLock(p)
         created: Path | None = None  # the temporary file of a new store
         recovered = False
+        _require_room(p)
         _remove_stale_creating_files(p)
         if p.exists():
             _existing_file(p)
@@ -863,10 +958,7 @@ class RolloutStore:
             # A file a killed writer left (its consistency flags still set) is recovered here, as
             # `bp store repair` would: the writer lock is the kernel's, so a free lock means nobody writes it.
             if not _opens_plainly(p) and not _WriterLock.held_elsewhere(p):
-                try:
-                    recovered = repair(p)
-                except StoreError:
-                    pass  # not a killed writer's file: the checks below say what it is
+                recovered = repair(p)  # its StoreError (e.g. the disk still full) says what to do
             # Probe read-only first (before taking the lock, which the probe would
             # mistake for a live writer), so a foreign file is never opened for writing.
             with _open_for_read(p, wait) as probe:
@@ -895,6 +987,11 @@ class RolloutStore:
                 f.attrs["format"] = FORMAT
                 f.attrs["schema_version"] = SCHEMA_VERSION
                 f.attrs["description"] = "beerpong rollout store; layout: docs/store-format.md of beerpong-core"
+            except (OSError, RuntimeError) as exc:
+                lock.release()
+                tmp.unlink(missing_ok=True)
+                raise _disk_error(exc, f"a new store could not be created at {p}; nothing was written",
+                                  "then run again") from None
             except BaseException:
                 lock.release()
                 tmp.unlink(missing_ok=True)
@@ -906,6 +1003,15 @@ class RolloutStore:
             f.swmr_mode = True  # from here on, a kill leaves a file readers can open
             if created is not None:
                 _publish(created, p)
+        except (OSError, RuntimeError) as exc:  # the disk refused a write: HDF5 can no longer close the file
+            _ABANDONED.append(f)
+            lock.release()
+            if created is not None:
+                created.unlink(missing_ok=True)
+                raise _disk_error(exc, f"a new store could not be created at {p}; nothing was written",
+                                  "then run again") from None
+            raise _disk_error(exc, f"a new run could not be added to {p}; its earlier runs are intact",
+                              "then run again: the file is recovered then") from None
         except BaseException:
             f.close()
             lock.release()
@@ -1320,6 +1426,35 @@ def _clear_status_flags(path: Path) -> None:
         fid.close()
 
 
+_ROOM = 1 << 17  # bytes a writer wants free before it touches a file: adding a run writes ~60 KB of metadata
+
+
+def _require_room(path: Path) -> None:
+    """StoreError before anything is written if the disk (or this process's file size limit) leaves no room.
+
+    Adding a run to a file on a full disk fails half-way, in HDF5's non-SWMR
+    mode, and leaves the file needing a repair; checked first, the file is
+    not touched at all.
+    """
+    import resource
+    import shutil
+
+    where = path if path.exists() else path.parent
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        return
+    if free < _ROOM:
+        raise StoreError(f"the disk is full: {free:,} bytes free where {path} is; nothing was written",
+                         "free disk space (or give --out a file on another disk), then run again")
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    size = path.stat().st_size if path.exists() else 0
+    if soft != resource.RLIM_INFINITY and size + _ROOM > soft:
+        raise StoreError(f"the file size limit of this process ({soft:,} bytes, ulimit -f) leaves no room to write "
+                         f"{path} ({size:,} bytes); nothing was written",
+                         "raise the limit (ulimit -f unlimited), then run again")
+
+
 def _remove_stale_creating_files(path: Path) -> None:
     """Delete ``.NAME.creating-PID`` files of writers that were killed while creating the store ``path``."""
     for tmp in path.parent.glob(f".{path.name}.creating-*"):
@@ -1371,6 +1506,11 @@ def repair(path: str | os.PathLike[str]) -> bool:
     HDF5 library h5py ships.  Returns True if the file needed it, False if it
     was already clean.  Refuses while a writer is alive.  Rows a killed
     writer had begun but not completed stay hidden behind ``n_complete``.
+
+    A file whose writer stopped because a write failed (a full disk, a file
+    size limit) is shorter than its superblock says by that last write; it is
+    first extended to its recorded end with zeros (the failed write's rows
+    are past ``n_complete``), which needs the space or limit to allow it.
     """
     p = _existing_file(path)
     _require_hdf5(p)
@@ -1385,6 +1525,17 @@ def repair(path: str | os.PathLike[str]) -> bool:
     try:
         if _opens_plainly(p):
             return False
+        end = _hdf5_end_of_allocation(p)
+        size = p.stat().st_size
+        if end is not None and size < end:  # _require_complete let it through: a failed last write
+            try:
+                os.truncate(p, end)
+            except OSError as exc:
+                raise StoreError(
+                    f"cannot recover {p} yet: extending it to its recorded end failed ({exc.strerror or exc}); "
+                    "its completed rows are intact and bp reads them",
+                    "free disk space (or raise the file size limit), then run the same command again",
+                ) from None
         try:
             _clear_status_flags(p)
         except OSError as exc:
@@ -1401,9 +1552,14 @@ def repair(path: str | os.PathLike[str]) -> bool:
                 f"cannot clear the consistency flags of {p} from Python with this HDF5 build: {exc}",
                 f"install hdf5-tools and run `{_H5CLEAR_COMMAND.format(path=p)}`",
             ) from None
-        if not _opens_plainly(p):
-            raise StoreError(f"{p} still does not open after clearing its flags", "restore the file from a copy")
-        _check_readable(p)
+        try:
+            if not _opens_plainly(p):
+                raise StoreError(f"{p} still does not open after clearing its flags", "restore the file from a copy")
+            _check_readable(p)
+        except StoreError:
+            if end is not None and size < end:
+                os.truncate(p, size)  # give the file back its own length: it was no failed write after all
+            raise
         return True
     finally:
         lock.release()
