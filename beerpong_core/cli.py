@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import warnings
 from pathlib import Path
 from typing import Any, Sequence
@@ -505,13 +506,20 @@ def main(argv: list[str] | None = None) -> None:
             exit_after_write_failure(exc.exit_code)
         raise SystemExit(exc.exit_code) from None
     except (KeyboardInterrupt, click.exceptions.Abort):
-        click.echo("(interrupted)", err=True)
-        raise SystemExit(130) from None
+        _exit_interrupted()
     except Exception:
         if pressed:
-            click.echo("(interrupted)", err=True)
-            raise SystemExit(130) from None
+            _exit_interrupted()
         raise
+
+
+def _exit_interrupted() -> None:
+    """Say so and exit 130 now: no run is open here (a run's own handler ends it cleanly), and a normal
+    shutdown after an interrupted extension import sometimes dies of the SIGINT after all (measured: 2 in 8)."""
+    click.echo("(interrupted)", err=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1058,6 +1058,7 @@ class StoreReader:
     """
 
     def __init__(self, file: h5py.File, path: Path, schema_version: int) -> None:
+        self.recovered = False  # open_store recovered the file (a writer killed while adding a run) first
         self._file: h5py.File | None = file
         self.path = path
         self.schema_version = schema_version
@@ -1372,13 +1373,33 @@ def open_store(path: str | os.PathLike[str], *, wait: float = 5.0) -> StoreReade
     killed writer open.  While a writer is creating a run (a short moment in
     which the file cannot be read) this waits up to ``wait`` seconds.
     Raises :class:`StoreError` for a missing file, a file that is not HDF5 or
-    not a store, a newer schema, or a file that needs :func:`repair`.
+    not a store, or a newer schema.
+
+    A file that no reader can open because a writer was killed while it was
+    adding a run (HDF5's consistency flags set outside SWMR mode) is
+    recovered first when no process holds its writer lock, as the next
+    writer would (:func:`repair`; the reader's ``recovered`` says so); a
+    file this process may not write stays an error naming the repair.
     """
     p = _existing_file(path)
     _require_hdf5(p)
     _require_complete(p)
-    f = _open_for_read(p, wait)
-    return StoreReader(f, p, _check_store(f, p))
+    recovered = False
+    try:
+        f = _open_for_read(p, wait)
+    except StoreError:
+        if _WriterLock.held_elsewhere(p) or not os.access(p, os.W_OK) or _opens_plainly(p):
+            raise
+        try:
+            recovered = repair(p)
+        except StoreError:
+            recovered = False
+        if not recovered:
+            raise
+        f = _open_for_read(p, wait)
+    reader = StoreReader(f, p, _check_store(f, p))
+    reader.recovered = recovered
+    return reader
 
 
 # ---------------------------------------------------------------- repair

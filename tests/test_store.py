@@ -338,8 +338,9 @@ def test_sigkilled_writer_leaves_every_reported_rollout(tmp_path: Path, kill_aft
         assert store.rollouts(run=0, with_trajectories=True) == [make_rollout(i) for i in range(n)]
 
 
-def test_writer_killed_before_swmr_needs_repair(tmp_path: Path) -> None:
-    """A kill while a run is being created (before SWMR mode) leaves flags even SWMR readers refuse."""
+def test_writer_killed_before_swmr_is_recovered_by_repair_or_the_next_reader(tmp_path: Path) -> None:
+    """A kill while a run is being created (before SWMR mode) leaves flags even SWMR readers refuse; it made the
+    whole store unreadable to bp until someone ran bp store repair."""
     path = tmp_path / "half.h5"
     write_run(path, [make_rollout(0), make_rollout(1)])
     code = (
@@ -354,10 +355,14 @@ def test_writer_killed_before_swmr_needs_repair(tmp_path: Path) -> None:
     assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
-    with pytest.raises(StoreError) as exc:
-        open_store(path, wait=0.2)
-    assert_store_error(exc, "open for writing", f"bp store repair {path}")
+    copy = tmp_path / "half-copy.h5"
+    copy.write_bytes(path.read_bytes())
+    with pytest.raises(OSError):  # no HDF5 reader opens it as it is
+        h5py.File(path, "r", swmr=True)
     assert repair(path) is True
+    with open_store(copy) as store:  # and bp's reader recovers it itself (no writer is alive: the lock is free)
+        assert store.recovered
+        assert [i.run_id for i in store.runs()] == ["run-0000"]
     with open_store(path) as store:  # the half-created run (no n_complete) is skipped
         assert [i.run_id for i in store.runs()] == ["run-0000"]
         assert store.rollouts(with_trajectories=True) == [make_rollout(0), make_rollout(1)]
