@@ -71,3 +71,94 @@ def test_a_limit_that_stops_the_creation_of_a_store_leaves_nothing(tmp_path: Pat
     assert result.returncode == 2 and "nothing was written" in result.stderr, result.stderr
     assert "Traceback" not in result.stderr
     assert not out.exists() and not list(tmp_path.glob(".never.h5.creating-*"))
+
+
+# ------------------------------------------------------------ a kill at each step of an append and of run creation
+_STEP_KILLER = """
+import os, signal, sys
+import h5py
+import beerpong_core.store as store
+
+ROLLOUTS = {rollouts!r}
+path, step, nth = sys.argv[1], sys.argv[2], int(sys.argv[3])
+calls = {{"n": 0}}
+
+
+def killing(original):
+    def wrapper(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == nth:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return original(*args, **kwargs)
+    return wrapper
+
+
+if step == "rows":  # inside an append: the per-rollout rows written, the flat tables not yet
+    store.RunWriter._write_flat = killing(store.RunWriter._write_flat)
+elif step == "flush":  # the append's rows flushed, n_complete not yet written (each append flushes the file once)
+    h5py.File.flush = killing(h5py.File.flush)
+elif step == "counter":  # n_complete written, not yet flushed
+    h5py.Dataset.flush = killing(h5py.Dataset.flush)
+elif step == "group":  # run creation: the run's group and datasets made, not yet flushed nor SWMR
+    original = store._create_run_group
+    def make_then_die(*args, **kwargs):
+        group = original(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGKILL)
+    store._create_run_group = make_then_die
+elif step == "publish":  # a new store complete and in SWMR mode, not yet given its name
+    store._publish = killing(store._publish)
+from beerpong_core.rollout import Rollout
+import numpy as np
+with store.RolloutStore.create_run(path, learner="x", learner_params={{}}, scenario="s", scenario_config={{}},
+                                   simulator="toy", simulator_config={{}}, seed=0) as run:
+    for i in range(ROLLOUTS):
+        run.append(Rollout(parameters=np.full(15, float(i)), cup_position=np.array([0.0, 2.8, 0.8]), reward=0.5),
+                   iteration=i, sample=0)
+"""
+
+
+@pytest.mark.parametrize("existing", [False, True], ids=["new store", "existing store"])
+@pytest.mark.parametrize("step, nth", [("rows", 7), ("flush", 4), ("counter", 6), ("group", 1), ("publish", 1)])
+def test_a_kill_at_each_step_of_writing_loses_at_most_the_append_in_flight(tmp_path: Path, step, nth, existing):
+    """SIGKILL at a chosen step of an append or of run creation: every completed append survives, the file is
+    readable by bp (recovered where needed, no manual repair), the next writer appends, no hidden file stays."""
+    import os
+    import signal
+
+    import numpy as np
+
+    from beerpong_core.rollout import Rollout
+    from beerpong_core.store import RolloutStore
+
+    if step == "publish" and existing:
+        pytest.skip("an existing store is not published again")
+    path = tmp_path / "s.h5"
+    kw = dict(learner="x", learner_params={}, scenario="s", scenario_config={}, simulator="toy",
+              simulator_config={}, seed=0)
+    first = [Rollout(parameters=np.full(15, -1.0), cup_position=np.array([0.0, 2.8, 0.8]), reward=0.25)]
+    if existing:
+        with RolloutStore.create_run(path, **kw) as run:
+            run.append(first[0], iteration=0, sample=0)
+    code = _STEP_KILLER.format(rollouts=20)
+    proc = subprocess.run([sys.executable, "-c", code, str(path), step, str(nth)], capture_output=True, timeout=60)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()
+    if step in ("group", "publish") and not existing:
+        assert not path.exists()  # a store killed while being created never appears half-made
+    else:
+        with open_store(path) as store:
+            runs = store.runs()
+            rows = store.rollouts()
+        if existing:
+            assert rows[:1] == first  # the earlier run intact, whatever happened to the new one
+        killed = [r for r in rows if r.parameters[0] >= 0]
+        if step == "group":
+            assert killed == []  # the half-made run is skipped
+        else:
+            # appends complete before the kill: rows 0 .. k-1, in order, each intact
+            assert [int(r.parameters[0]) for r in killed] == list(range(len(killed)))
+            assert len(killed) >= {"rows": 1, "flush": 2, "counter": 4}[step] - (1 if existing else 0)
+    with RolloutStore.create_run(path, **kw) as run:  # the next writer appends, recovering if it must
+        run.append(first[0], iteration=0, sample=0)
+    with open_store(path) as store:
+        assert store.runs()[-1].n_rollouts == 1
+    assert not [p for p in os.listdir(tmp_path) if ".creating-" in p]
