@@ -230,20 +230,25 @@ def test_ctrl_c_exits_130_with_the_run_closed(tmp_path, subprocess_env):
     assert proc.returncode == 130, stderr.decode()
     text = stderr.decode()
     assert "Traceback" not in text or ("Exception ignored" in text and presses > 1), text
+    rollouts = _check_stopped_cleanly(out, stdout)
+    assert 5 <= len(rollouts) < 1000
+
+
+def _check_stopped_cleanly(out: Path, stdout: bytes) -> list[Rollout]:
+    """A run stopped by a signal: its JSON summary says interrupted, the run is closed with every row it reports
+    (an interrupt inside the store's append, after the row was committed, can leave one more stored than reported,
+    never fewer), and plain h5py opens the file (no repair needed).  Returns the stored rollouts."""
     summary = json.loads(stdout.decode().strip().splitlines()[-1])
     assert summary["interrupted"] is True
     with open_store(out) as store:
         (run,) = store.runs()
         assert run.closed
         rollouts = store.rollouts()
-    # the summary counts the rollouts the loop saw; an interrupt landing inside the store's append, after
-    # the row was committed, can leave one more stored than reported (never fewer)
     assert summary["rollouts"] <= len(rollouts) <= summary["rollouts"] + 1
-    assert 5 <= len(rollouts) < 1000
     _check_sane(rollouts)
-    # a closed run of a cleanly stopped writer opens with plain h5py too (no repair needed)
     with h5py.File(out, "r") as f:
         assert int(f["runs/run-0000/n_complete"][0]) == len(rollouts)
+    return rollouts
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
@@ -262,16 +267,7 @@ def test_sigterm_and_sighup_stop_like_ctrl_c(tmp_path, subprocess_env, sig, code
     assert proc.returncode == code, stderr.decode()
     text = stderr.decode()
     assert f"stopped by {signal.Signals(sig).name}" in text and "Traceback" not in text, text
-    summary = json.loads(stdout.decode().strip().splitlines()[-1])
-    assert summary["interrupted"] is True
-    with open_store(out) as store:
-        (run,) = store.runs()
-        assert run.closed
-        rollouts = store.rollouts()
-    assert summary["rollouts"] <= len(rollouts) <= summary["rollouts"] + 1
-    _check_sane(rollouts)
-    with h5py.File(out, "r") as f:  # closed cleanly: plain h5py opens it, no repair needed
-        assert int(f["runs/run-0000/n_complete"][0]) == len(rollouts)
+    rollouts = _check_stopped_cleanly(out, stdout)
     # and the next run appends to the same file without a repair
     again = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "3",
                             "--out", str(out), "--quiet"], env=subprocess_env, capture_output=True, timeout=120)

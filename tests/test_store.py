@@ -338,11 +338,8 @@ def test_sigkilled_writer_leaves_every_reported_rollout(tmp_path: Path, kill_aft
         assert store.rollouts(run=0, with_trajectories=True) == [make_rollout(i) for i in range(n)]
 
 
-def test_writer_killed_before_swmr_is_recovered_by_repair_or_the_next_reader(tmp_path: Path) -> None:
-    """A kill while a run is being created (before SWMR mode) leaves flags even SWMR readers refuse; it made the
-    whole store unreadable to bp until someone ran bp store repair."""
-    path = tmp_path / "half.h5"
-    write_run(path, [make_rollout(0), make_rollout(1)])
+def _kill_while_adding_a_run(path: Path) -> None:
+    """A real writer process killed while it adds a run to ``path`` (before its switch to SWMR mode)."""
     code = (
         "import h5py, sys, time\n"
         "f = h5py.File(sys.argv[1], 'r+', libver=('v110', 'latest'))\n"
@@ -355,6 +352,14 @@ def test_writer_killed_before_swmr_is_recovered_by_repair_or_the_next_reader(tmp
     assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
+
+
+def test_writer_killed_before_swmr_is_recovered_by_repair_or_the_next_reader(tmp_path: Path) -> None:
+    """A kill while a run is being created (before SWMR mode) leaves flags even SWMR readers refuse; it made the
+    whole store unreadable to bp until someone ran bp store repair."""
+    path = tmp_path / "half.h5"
+    write_run(path, [make_rollout(0), make_rollout(1)])
+    _kill_while_adding_a_run(path)
     copy = tmp_path / "half-copy.h5"
     copy.write_bytes(path.read_bytes())
     with pytest.raises(OSError):  # no HDF5 reader opens it as it is
@@ -616,22 +621,6 @@ def test_a_run_ended_by_an_error_records_it_and_an_old_run_reads_without_it(tmp_
         first, second = store.runs()
     assert first.error == "RuntimeError: worker 3 died" and not first.closed and first.n_rollouts == 1
     assert second.error is None and second.closed
-
-
-def _kill_while_adding_a_run(path: Path) -> None:
-    """A real writer process killed while it adds a run to ``path`` (before its switch to SWMR mode)."""
-    code = (
-        "import h5py, sys, time\n"
-        "f = h5py.File(sys.argv[1], 'r+', libver=('v110', 'latest'))\n"
-        "f['runs'].create_group('run-0001')\n"
-        "f.flush()\n"
-        "print('ready', flush=True)\n"
-        "time.sleep(60)\n"
-    )
-    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=10)
 
 
 @pytest.mark.parametrize("kill", ["while adding a run", "while appending (SWMR)"])
