@@ -6,8 +6,8 @@ Usage::
         --budget 400 --jobs 2 --out benchmarks/results/learners.json
 
 Each (learner, seed, cup) is one independent static-cup run in its own
-process (``--jobs`` at a time), stopped once the learner's policy succeeds or
-after ``--budget`` rollouts.  Two measures, both counting only *safe*
+process (``--jobs`` at a time), stopped once a rollout and the learner's
+policy have both succeeded, or after ``--budget`` rollouts.  Two measures, both counting only *safe*
 successes (``Rollout.safe``: within every joint and torque limit): the first
 successful rollout (for FD and PoWER possibly a lucky exploration sample),
 and the first update after which the learner's policy itself (``theta_``,
@@ -61,12 +61,12 @@ def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) ->
     scenario = StaticScenario(cup)
     cup_position = sim.cup_position(cup)
     done, policy_success = 0, None
-    while done < budget and policy_success is None:
+    while done < budget and (policy_success is None or first["k"] is None):  # until both measures are known
         res = run_learning(sim, lr, _Offset(scenario, done), n_updates=1, on_rollout=lambda k, r: on_rollout(k + done, r))
         done += len(res.rollouts)
         last = res.rollouts[-1]
         policy = last if np.array_equal(lr.theta_, last.parameters) else sim.simulate(lr.theta_, cup_position)
-        if policy.success and policy.safe:
+        if policy_success is None and policy.success and policy.safe:
             policy_success = done
     return {"learner": learner, "seed": seed, "cup": cup, "first_success": first["k"],
             "first_policy_success": policy_success, "rollouts": done,
