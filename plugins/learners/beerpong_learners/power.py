@@ -17,9 +17,9 @@ update is nearly the plain mean of the samples, and ``(1 - R) / 40`` shrinks
 as the reward rises.  Measured on seeds 0-9 x cups 2.2 / 2.8 / 3.4 m
 (``benchmarks/results/power_fd_static.json``, ``power_std0.1_static.json``;
 docs/performance.md): with 1/40 the policy succeeds in 17 of 30 runs within
-800 rollouts, with ``std_scale = 0.1`` (the default, chosen on seeds 0-3) the
-median run's policy succeeds after 70.  ``--set std_scale=0.025`` gives the
-paper's rule.
+800 rollouts, with ``std_scale = 0.1`` (the default, chosen on seeds 0-3) in
+27 of 30, the median over all runs after 105 rollouts.  ``--set
+std_scale=0.025`` gives the paper's rule.
 
 **The exploration floor.**  The paper's reward rates a second bounce on the
 cup's outside wall at ~0.93, a ball in the cup at ~0.95-0.99: once the
