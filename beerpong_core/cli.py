@@ -52,7 +52,6 @@ class BpGroup(click.Group):
         except BeerpongError as exc:
             raise UserError(exc) from None
 
-
     _plugins_loaded = False
 
     def _load_plugin_commands(self) -> None:
