@@ -78,7 +78,12 @@ class Simulator(Protocol):
         Must not raise for parameters a learner may propose: non-finite or
         mis-shaped parameters give a rollout with status
         ``"invalid_parameters"`` and reward 0.  ``record_trajectory`` adds the
-        sampled ball trajectory (float32) to the rollout.
+        sampled ball trajectory (float32) to the rollout.  The reward lies in
+        [0, 1] and the cup position is finite; the store refuses a rollout
+        that breaks this, or has non-finite parameters with status ``"ok"``,
+        and ends the run naming the simulator.  ``success`` should be the
+        game's rule on a throw the robot can make as asked (the Drake
+        simulator requires status ``"ok"`` and no torque beyond a limit).
         """
         ...
 
