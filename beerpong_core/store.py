@@ -282,13 +282,8 @@ def _require_hdf5(path: Path) -> None:
     )
 
 
-def _hdf5_end_of_allocation(path: Path) -> int | None:
-    """The end of the file as its HDF5 superblock records it (bytes from the file's start), or None if unknown.
-
-    Superblock versions 0-3 (HDF5 file format specification, "Superblock"):
-    the base address and the end-of-file address, each ``size of offsets``
-    bytes, little-endian, at a position that depends on the version.
-    """
+def _superblock(path: Path) -> tuple[int, bytes] | None:
+    """``(offset, first 64 bytes)`` of the HDF5 superblock (at 0, 512, 1024, ...), or None if there is none."""
     with path.open("rb") as fh:
         size = path.stat().st_size
         offset = 0
@@ -296,10 +291,22 @@ def _hdf5_end_of_allocation(path: Path) -> int | None:
             fh.seek(offset)
             head = fh.read(64)
             if head.startswith(_HDF5_SIGNATURE):
-                break
+                return offset, head
             offset = 512 if offset == 0 else offset * 2
-        else:
-            return None
+    return None
+
+
+def _hdf5_end_of_allocation(path: Path) -> int | None:
+    """The end of the file as its HDF5 superblock records it (bytes from the file's start), or None if unknown.
+
+    Superblock versions 0-3 (HDF5 file format specification, "Superblock"):
+    the base address and the end-of-file address, each ``size of offsets``
+    bytes, little-endian, at a position that depends on the version.
+    """
+    found = _superblock(path)
+    if found is None:
+        return None
+    offset, head = found
     version = head[8]
     if version in (2, 3):
         n = head[9]
@@ -324,10 +331,10 @@ _LOST_WRITE = 1 << 16  # bytes: at most what one failed append (its chunks and m
 
 def _superblock_flags(path: Path) -> int | None:
     """The superblock's file-consistency flags (bit 0: open for writing, bit 2: for SWMR writing), or None."""
-    with path.open("rb") as fh:
-        head = fh.read(64)
-    if not head.startswith(_HDF5_SIGNATURE):
+    found = _superblock(path)
+    if found is None:
         return None
+    head = found[1]
     version = head[8]
     if version in (2, 3):
         return head[11]
@@ -831,11 +838,9 @@ class RunWriter:
             self.close()
             return
         try:
-            self.close(error=f"{type(exc).__name__}: {exc}".strip())
+            self.close(error=f"{type(exc).__name__}: {exc}".strip())  # releases the lock whatever happens
         except Exception:  # the file itself failed (a full disk): the error being raised is the one to see
-            if self._file is not None:
-                self._file = None
-                self._lock.release()
+            pass
 
     def __repr__(self) -> str:
         state = "closed" if self._file is None else "open"
@@ -1236,8 +1241,6 @@ class StoreReader:
             try:
                 out.append(self._decode(d, i, flat, statuses, bodies, trajectory, with_trajectories,
                                         (len(flat["bounces_time"]), len(flat["flags_json"]))))
-            except StoreError:
-                raise
             except ValueError as exc:  # e.g. a status name this code does not know
                 raise StoreError(
                     f"rollout {i} of run {info.run_id} in {self.path} cannot be decoded: {exc}",
