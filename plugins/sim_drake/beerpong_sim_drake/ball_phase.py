@@ -94,7 +94,6 @@ class BallPhase:
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
         plant.set_contact_model(ContactModel.kPoint)
-        plant.set_stiction_tolerance(config.stiction_tolerance)
         self.plant, self.scene_graph = plant, scene_graph
         self._geometry_body: dict = {}  # GeometryId -> body name of every surface
         self._materials: dict = {}  # GeometryId -> Material
