@@ -4,9 +4,13 @@ The core distribution holds the protocols (:mod:`beerpong_core.protocols`),
 the DMP policy (:mod:`beerpong_core.dmp`), the rollout record
 (:mod:`beerpong_core.rollout`), the HDF5 store (:mod:`beerpong_core.store`),
 the plugin manager (:mod:`beerpong_core.plugins`, hooks in
-:mod:`beerpong_core.hookspecs`) and the ``bp`` command line.
+:mod:`beerpong_core.hookspecs`), the experiment assembly
+(:mod:`beerpong_core.experiment`), the learner base class
+(:mod:`beerpong_core.learner`), the conformance kit
+(:mod:`beerpong_core.testing`) and the ``bp`` command line.
 
-Importing this package is cheap: it never imports Drake.
+Importing this package is cheap: it never imports Drake, and numpy only when
+one of the names below is first used (so ``bp`` answers Ctrl-C at once).
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -17,6 +21,13 @@ except PackageNotFoundError:  # running from a source tree without install
     __version__ = "0.0.0+unknown"
 
 from .errors import BeerpongError, ConfigError, PluginError, StoreError
-from .rollout import N_PARAMS, Bounce, Rollout
 
 __all__ = ["__version__", "Rollout", "Bounce", "N_PARAMS", "BeerpongError", "ConfigError", "PluginError", "StoreError"]
+
+
+def __getattr__(name: str):
+    if name in ("Rollout", "Bounce", "N_PARAMS"):
+        from . import rollout
+
+        return getattr(rollout, name)
+    raise AttributeError(f"module 'beerpong_core' has no attribute {name!r}")

@@ -98,25 +98,45 @@ def cli() -> None:
 
 # ---------------------------------------------------------------------------- plugins
 @cli.command("plugins")
-@click.option("--json", "as_json", is_flag=True, help="Print the list as JSON.")
-def plugins_cmd(as_json: bool) -> None:
-    """List every registered simulator, learner and scenario, with its distribution and version."""
+@click.option("--json", "as_json", is_flag=True, help="Print the list (or the check results) as JSON.")
+@click.option("--details", is_flag=True,
+              help="Also list each learner's hyperparameters, capabilities and batch size, and each scenario's options.")
+@click.option("--check", "run_checks", is_flag=True,
+              help="Run the conformance checks (beerpong_core.testing) on every installed plugin; exit 1 if one fails.")
+def plugins_cmd(as_json: bool, details: bool, run_checks: bool) -> None:
+    """List every registered simulator, learner and scenario, with its distribution and version.
+
+    \b
+    Examples:
+      bp plugins
+      bp plugins --details          what --set and --scenario-set accept
+      bp plugins --check            the conformance checks, a line per check
+    """
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         reg = _registry()
+    if run_checks:
+        _run_plugin_checks(reg, as_json)
+        return
     rows = []
     for kind in ("simulators", "learners", "scenarios"):
         for name, e in sorted(reg.of(kind).items()):
-            rows.append({"kind": kind[:-1], "name": name, "distribution": e.distribution, "version": e.version,
-                         "plugin": e.plugin, "description": e.description})
+            row = {"kind": kind[:-1], "name": name, "distribution": e.distribution, "version": e.version,
+                   "plugin": e.plugin, "description": e.description}
+            if details:
+                row.update(_plugin_details(kind, e))
+            rows.append(row)
     if as_json:
         click.echo(json.dumps({"plugins": rows, "broken": [{"plugin": p, "error": e} for p, e in reg.broken]},
-                              indent=1))
+                              indent=1, default=str))
         return
     for kind in ("simulator", "learner", "scenario"):
         click.echo(f"{kind}s:")
         for r in (r for r in rows if r["kind"] == kind):
             click.echo(f"  {r['name']:<10} {r['distribution']} {r['version']:<8} {r['description']}")
+            if details:
+                for line in _detail_lines(r):
+                    click.echo(f"      {line}")
         if not any(r["kind"] == kind for r in rows):
             click.echo("  (none installed)")
     for plugin, err in reg.broken:
@@ -124,6 +144,71 @@ def plugins_cmd(as_json: bool) -> None:
     for w in caught:
         if "beerpong plugin" not in str(w.message):
             click.echo(f"warning: {w.message}", err=True)
+
+
+def _plugin_details(kind: str, entry) -> dict[str, Any]:
+    """What ``bp plugins --details`` shows of one entry (imports it); an import failure is reported, not raised."""
+    from .learning import type_name
+    from .plugins import resolve
+
+    try:
+        obj = resolve(entry.factory)
+    except BeerpongError as exc:
+        return {"error": exc.problem}
+    if kind == "learners":
+        import inspect
+
+        defaults = {p.name: p.default for p in list(inspect.signature(obj.__init__).parameters.values())[1:]}
+        hyper = {k: {"type": type_name(t), "default": defaults.get(k)} for k, t in dict(getattr(obj, "hyperparameters", {})).items()}
+        batch = getattr(obj, "batch_size", 1)
+        return {"hyperparameters": hyper, "capabilities": sorted(getattr(obj, "capabilities", ()) or ()),
+                "batch_size": batch if isinstance(batch, int) else "depends on n_samples"}
+    if kind == "scenarios":
+        from .experiment import scenario_options_of
+
+        return {"options": {k: type_name(t) for k, t in scenario_options_of(obj).items()}}
+    return {}
+
+
+def _detail_lines(row: dict[str, Any]) -> list[str]:
+    if "error" in row:
+        return [f"cannot import: {row['error']}"]
+    lines = []
+    if "hyperparameters" in row:
+        lines.append(f"batch size {row['batch_size']}; capabilities: {', '.join(row['capabilities']) or 'none'}")
+        lines += [f"--set {k}={v['default']}  ({v['type']})" for k, v in row["hyperparameters"].items()]
+    if "options" in row:
+        lines += [f"--scenario-set {k}=...  ({t})" for k, t in row["options"].items()] or ["no options"]
+    return lines
+
+
+def _run_plugin_checks(reg, as_json: bool) -> None:
+    from .testing import registry_checks
+
+    results = []
+    for check in registry_checks(reg):
+        try:
+            check()
+            results.append({"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": True, "error": None})
+        except AssertionError as exc:
+            results.append({"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": False,
+                            "error": str(exc)})
+        except Exception as exc:  # noqa: BLE001 - a crashing plugin is a failed check, not a crashed bp
+            results.append({"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": False,
+                            "error": f"raised {type(exc).__name__}: {exc}"})
+        if not as_json:
+            r = results[-1]
+            click.echo(f"{'ok  ' if r['ok'] else 'FAIL'}  {r['kind']:<9} {r['plugin']:<10} {r['check']}"
+                       + ("" if r["ok"] else f"\n      {r['error']}"))
+    failed = [r for r in results if not r["ok"]]
+    if as_json:
+        click.echo(json.dumps({"checks": results, "failed": len(failed)}, indent=1))
+    else:
+        click.echo(f"{len(results) - len(failed)} of {len(results)} checks passed", err=True)
+    if failed or reg.broken:
+        for plugin, err in reg.broken:
+            click.echo(f"broken plugin {plugin!r}: {err}", err=True)
+        raise SystemExit(1)
 
 
 # ------------------------------------------------------------------------------ throw
@@ -245,42 +330,19 @@ def _default_out(learner: str) -> Path:
 
 
 def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_params: int | None = None) -> list:
-    """Rollouts of every run in ``paths``; refuses other simulator configurations unless ``allow_mixed``.
+    """Kept for callers of beerpong 0.1: :func:`beerpong_core.experiment.load_warm_start`."""
+    from .experiment import load_warm_start as load
 
-    Runs whose policies have another number of parameters than ``n_params`` are refused whatever
-    ``allow_mixed`` says: no learner can use them.
-    """
-    from .store import open_store
-
-    rollouts = []
-    for path in paths:
-        with open_store(path) as store:
-            runs = store.runs()
-            if not runs:
-                raise ConfigError(f"warm-start file {path!r} holds no runs", "record rollouts first (bp learn --out FILE)")
-            for run in runs:
-                stored = run.metadata.get("n_params")
-                if n_params is not None and stored is not None and int(stored) != n_params:
-                    raise ConfigError(
-                        f"warm-start file {path!r}, {run.run_id}, holds rollouts of {int(stored)} parameters; "
-                        f"this simulator's policy has {n_params}",
-                        "warm-start from rollouts of the same policy (--allow-mixed-sim does not change this)")
-                other = run.metadata.get("simulator_config_hash")
-                if other != sim_hash and not allow_mixed:
-                    raise ConfigError(
-                        f"warm-start file {path!r}, {run.run_id}, was recorded with a different simulator "
-                        f"configuration (hash {other}, this run uses {sim_hash})",
-                        "warm-start from data of the same simulator configuration, or pass --allow-mixed-sim "
-                        "if you know the difference does not matter")
-                rollouts.extend(store.rollouts(run=run.run_id))
-    return rollouts
+    return load(paths, sim_hash, allow_mixed, n_params)
 
 
 @cli.command("learn")
 @click.option("--plugin", "learner_name", required=True, help="Learner to run (bp plugins lists them): fd, power, osp, ...")
 @click.option("--scenario", "scenario_name", default="static", show_default=True, help="static, shifting, ...")
 @click.option("--cup", type=float, default=None, help="Cup distance (m); default: the simulator's default cup.")
-@click.option("--every", type=int, default=10, show_default=True, help="shifting: move the cup every N rollouts.")
+@click.option("--scenario-set", "scenario_settings", multiple=True, metavar="KEY=VALUE",
+              help="Scenario option (repeatable), e.g. --scenario-set every=5 for shifting.")
+@click.option("--every", type=int, default=None, hidden=True, help="Deprecated: --scenario-set every=N.")
 @click.option("--rollouts", "n_rollouts", type=int, default=None, help="Stop after N rollouts (default 100).")
 @click.option("--updates", "n_updates", type=int, default=None, help="Stop after N learner updates.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initial policy, the learner and the scenario.")
@@ -290,33 +352,31 @@ def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_pa
 @click.option("--warm-start", "warm", multiple=True, type=click.Path(dir_okay=False),
               help="Stored rollouts to start from (repeatable); same simulator configuration required.")
 @click.option("--allow-mixed-sim", is_flag=True, help="Accept warm-start data from other simulator configurations.")
-@click.option("--gp", "gp_model", type=click.Path(dir_okay=False), default=None,
-              help="osp: start from a GP fitted offline (bp gp fit --out MODEL.h5).")
+@click.option("--model", "model", type=click.Path(dir_okay=False), default=None,
+              help="Start from a model file, for learners that take one (bp plugins --details).")
+@click.option("--gp", "gp_model", type=click.Path(dir_okay=False), default=None, hidden=True,
+              help="Deprecated: --model.")
 @click.option("--sim", "sim_name", default="drake", show_default=True, help="Registered simulator.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Evaluate batches in N local processes.")
 @click.option("--trajectories", is_flag=True, help="Store the ball trajectory of every rollout.")
 @click.option("--json", "as_json", is_flag=True, help="Print the final summary as one JSON object.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: int, n_rollouts: int | None,
-              n_updates: int | None, seed: int, out: str | None, settings: tuple[str, ...], warm: tuple[str, ...],
-              allow_mixed_sim: bool, gp_model: str | None, sim_name: str, workers: int, trajectories: bool,
-              as_json: bool, quiet: bool) -> None:
+def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario_settings: tuple[str, ...],
+              every: int | None, n_rollouts: int | None, n_updates: int | None, seed: int, out: str | None,
+              settings: tuple[str, ...], warm: tuple[str, ...], allow_mixed_sim: bool, model: str | None,
+              gp_model: str | None, sim_name: str, workers: int, trajectories: bool, as_json: bool,
+              quiet: bool) -> None:
     """Learn a throw: run a learner against the simulator, storing every rollout as it finishes.
 
     \b
     Examples:
       bp learn --plugin osp --cup 2.8 --rollouts 40
-      bp learn --plugin power --cup 2.8 --out datasets/my.h5 --set n_samples=10
+      bp learn --plugin power --cup 2.8 --out bp-runs/power.h5 --set n_samples=10
       bp learn --plugin osp --warm-start datasets/run42.h5 --cup 3.1 --rollouts 10
-      bp learn --plugin osp --scenario shifting --rollouts 100 --seed 3
+      bp learn --plugin osp --scenario shifting --scenario-set every=10 --rollouts 100 --seed 3
       bp learn --plugin fd --updates 20 --workers 2 --json --quiet
     """
-    import numpy as np
-
-    from .executors import SimulatorSpec, make_executor
-    from .learning import parse_settings, run_learning
-    from .plugins import resolve
-    from .store import RolloutStore, config_hash
+    from .experiment import Experiment
 
     if n_rollouts is not None and n_updates is not None:
         raise ConfigError("--rollouts and --updates both given", "use one of them")
@@ -334,68 +394,54 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
             raise ConfigError(f"{name} must be at least 1, got {value}", f"use {name} N with N >= 1")
     if seed < 0:
         raise ConfigError(f"--seed must be a non-negative integer, got {seed}", "use --seed 0, 1, 2, ...")
-    reg = _registry()
-    learner_entry = reg.get("learners", learner_name)
-    learner_cls = resolve(learner_entry.factory)
-    declared = dict(getattr(learner_cls, "hyperparameters", {}))
-    hyper = parse_settings(settings, declared, f"learner {learner_name!r}")
-    learner = learner_cls(**hyper)
-    sim = make_simulator(sim_name)
-    cup_distance = sim.default_cup if cup is None else cup
-    sim.cup_position(cup_distance)  # validates the range
-    scenario = reg.get("scenarios", scenario_name).factory(cup=cup_distance, cup_range=tuple(sim.cup_range),
-                                                            seed=seed, every=every)
-    rng = np.random.default_rng(seed)
-    learner.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(rng), seed)
-    sim_hash = config_hash(sim.config())
-    if warm:
-        prior = load_warm_start(warm, sim_hash, allow_mixed_sim, sim.n_params)
-        learner.warm_start(prior)
-        if not quiet:
-            click.echo(f"warm start: {len(prior)} rollouts from {len(warm)} file(s)", err=True)
     if gp_model is not None:
-        if not hasattr(learner, "load_model"):
-            raise ConfigError(f"--gp is for learners with a GP model; {learner_name!r} has none", "drop --gp or use --plugin osp")
-        learner.load_model(gp_model)
+        if model is not None:
+            raise ConfigError("--gp and --model both given", "use --model (--gp is its old name)")
+        click.echo("warning: --gp is deprecated; use --model", err=True)
+        model = gp_model
+    scenario_items = list(scenario_settings)
+    if every is not None:
+        click.echo(f"warning: --every is deprecated; use --scenario-set every={every}", err=True)
+        scenario_items.append(f"every={every}")
+    exp = Experiment(learner=learner_name, simulator=sim_name, scenario=scenario_name, cup=cup, seed=seed,
+                     learner_settings=list(settings), scenario_settings=scenario_items, warm_start=warm,
+                     allow_mixed_sim=allow_mixed_sim, model=model, workers=workers, record_trajectory=trajectories)
+    exp.build()
+    if warm and not quiet:
+        click.echo(f"warm start: {len(exp.prior_)} rollouts from {len(warm)} file(s)", err=True)
+    if model is not None and not quiet:
+        click.echo(f"model: {model}", err=True)
     out_path = Path(out) if out is not None else _default_out(learner_name)
-    _make_out_directory(out_path)
-    total = n_rollouts if n_rollouts is not None else n_updates * int(getattr(learner, "batch_size", 1))
-    spec = SimulatorSpec(sim_name)
-    executor = make_executor(spec, sim, workers)
+    total = exp.total_rollouts(n_rollouts, n_updates)
     state = {"best": 0.0, "last": 0.0, "succ": 0}
-    try:
-        with RolloutStore.create_run(out_path, learner=learner_name, learner_params=learner.get_params(),
-                                     scenario=scenario_name, scenario_config=dict(scenario.config()),
-                                     simulator=sim_name, simulator_config=dict(sim.config()), seed=seed,
-                                     n_params=sim.n_params,
-                                     extra={"warm_start": list(warm), "gp_model": gp_model, "workers": workers}) as writer:
-            run_id = writer.run_id
-            if writer.recovered:
-                click.echo(f"recovered {out_path}: its last writer stopped without closing it (killed, or its disk "
-                           f"full); every rollout it stored is kept, and this run is added as {run_id}", err=True)
-            with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=None if not quiet else _Null(),
-                                   show_eta=True, show_pos=True,
-                                   item_show_func=lambda _: f"best {state['best']:.3f} last {state['last']:.3f} "
-                                                            f"successes {state['succ']}") as bar:
-                def on_rollout(k: int, r) -> None:
-                    state["best"] = max(state["best"], r.reward)
-                    state["last"] = r.reward
-                    state["succ"] += int(r.success)
-                    bar.update(1, r)
 
-                result = run_learning(sim, learner, scenario, n_rollouts=n_rollouts, n_updates=n_updates,
-                                      writer=writer, executor=executor, on_rollout=on_rollout,
-                                      record_trajectory=trajectories)
-    finally:
-        executor.close()
-    summary = {"learner": learner_name, "scenario": scenario_name, "cup": cup_distance, "seed": seed,
+    def on_open(writer) -> None:
+        if writer.recovered:
+            click.echo(f"recovered {out_path}: its last writer stopped without closing it (killed, or its disk "
+                       f"full); every rollout it stored is kept, and this run is added as {writer.run_id}", err=True)
+
+    with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=None if not quiet else _Null(),
+                           show_eta=True, show_pos=True,
+                           item_show_func=lambda _: f"best {state['best']:.3f} last {state['last']:.3f} "
+                                                    f"successes {state['succ']}") as bar:
+        def on_rollout(k: int, r) -> None:
+            state["best"] = max(state["best"], r.reward)
+            state["last"] = r.reward
+            state["succ"] += int(r.success)
+            bar.update(1, r)
+
+        result = exp.run(n_rollouts=n_rollouts, n_updates=n_updates, out=out_path, on_rollout=on_rollout,
+                         on_open=on_open)
+    run_id = result.run_id
+    summary = {"learner": learner_name, "scenario": scenario_name, "cup": exp.cup_distance_, "seed": seed,
                "out": str(out_path), "run": run_id, **result.summary()}
     if as_json:
         click.echo(json.dumps(summary))
     else:
         first = summary["first_success"]
-        click.echo(f"{summary['rollouts']} rollouts, {summary['updates']} updates in {summary['seconds']:.1f} s"
-                   f"{' (interrupted)' if result.interrupted else ''}")
+        updates = summary["updates"]
+        click.echo(f"{summary['rollouts']} rollouts, {updates} update{'s' if updates != 1 else ''} in "
+                   f"{summary['seconds']:.1f} s{' (interrupted)' if result.interrupted else ''}")
         click.echo(f"first success: {'rollout ' + str(first) if first else 'none'}; successes: {summary['successes']}"
                    f" ({summary['safe_successes']} within every joint and torque limit)")
         if summary["saturated"]:
@@ -415,16 +461,9 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, every: i
 
 
 def _make_out_directory(out_path: Path) -> None:
-    """Create ``--out``'s directory, or say in one line why it cannot be (never a traceback)."""
-    try:
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        blocking = next((p for p in [*reversed(out_path.parent.parents), out_path.parent] if p.is_file()), None)
-        if blocking is not None:
-            raise ConfigError(f"--out {str(out_path)!r} lies under {str(blocking)!r}, which is a file",
-                              "give --out a path in a directory") from None
-        raise ConfigError(f"cannot create the directory {str(out_path.parent)!r} for --out: {exc.strerror or exc}",
-                          "give --out a path in a directory you can write to") from None
+    from .experiment import make_out_directory
+
+    make_out_directory(out_path)
 
 
 def _run_state(run) -> str:

@@ -68,8 +68,11 @@ def bp_register_simulators(register: Register) -> None:
     rollouts), must report a JSON-serialisable ``config()`` (the rollout
     store hashes it to keep runs from different physics apart) and must never
     raise for parameters a learner proposes: it returns a rollout with status
-    ``invalid_parameters`` instead.  Check a simulator with
-    :func:`beerpong_core.testing.check_simulator`.
+    ``invalid_parameters`` instead.  It should describe its scene with
+    ``task()`` (a :class:`beerpong_core.task.Task`: cup geometry, table
+    extent, episode length, parameter names), which learners receive, so a
+    learner works unchanged on another simulator.  Check a simulator with
+    :func:`beerpong_core.testing.check_simulator` (or ``bp plugins --check``).
     """
 
 
@@ -80,12 +83,18 @@ def bp_register_learners(register: Register) -> None:
     Call ``register(name, cls, description=...)`` once per learner.  ``cls``
     is a class satisfying :class:`beerpong_core.protocols.Learner`, or
     ``beerpong_core.plugins.Lazy("package.module:Class")`` to defer importing
-    it until a command needs it:
-    hyperparameters are its ``__init__`` keyword arguments and are declared
-    in the class attribute ``hyperparameters`` (name -> type), which is how
-    ``bp learn --set key=value`` validates them; learned state lives in
-    attributes ending in ``_``.  Check a learner with
-    :func:`beerpong_core.testing.check_learner`.
+    it until a command needs it (a target that does not import is a clean
+    error naming it).  The class needs a ``name``; its hyperparameters are
+    its ``__init__`` keyword arguments, each with a default, declared in
+    ``hyperparameters`` (name -> type; :class:`beerpong_core.learner.BaseLearner`
+    reads them from the annotations), which is how ``bp learn --set
+    key=value`` validates them; learned state lives in attributes ending in
+    ``_``.  It may declare ``capabilities`` (``"warm_start"``: it uses stored
+    rollouts, else ``--warm-start`` is refused; ``"model_file"``: it has
+    ``load_model(path)`` for ``--model``) and ``batch_size``.  ``setup``
+    receives the simulator's :class:`beerpong_core.task.Task` as ``task=``
+    when it accepts that keyword.  Check a learner with
+    :func:`beerpong_core.testing.check_learner` (or ``bp plugins --check``).
     """
 
 
@@ -93,11 +102,15 @@ def bp_register_learners(register: Register) -> None:
 def bp_register_scenarios(register: Register) -> None:
     """Register scenarios (where the cup stands for each rollout).
 
-    Call ``register(name, factory, description=...)``.  ``factory(**options)``
-    returns an object satisfying :class:`beerpong_core.protocols.Scenario`;
-    the CLI passes ``cup`` (the default or ``--cup`` distance, m),
-    ``cup_range`` (the simulator's ``(low, high)``) and ``seed``; a factory
-    must accept and may ignore them (``**_``).
+    Call ``register(name, factory, description=...)``.  ``factory(cup=...,
+    cup_range=..., seed=..., **options)`` returns an object satisfying
+    :class:`beerpong_core.protocols.Scenario`: ``cup`` is the ``--cup``
+    distance (or the simulator's default, m), ``cup_range`` the simulator's
+    ``(low, high)``, ``seed`` the run's seed.  ``options`` are the user's
+    ``--scenario-set key=value``, validated first against the factory's
+    ``options`` attribute (name -> type; none declared: none accepted).
+    ``cup_distance(k)`` must stay inside ``cup_range``.  Check a scenario
+    with :func:`beerpong_core.testing.check_scenario`.
     """
 
 

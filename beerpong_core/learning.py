@@ -5,19 +5,30 @@
     result = run_learning(sim, learner, scenario, n_rollouts=100, writer=run_writer,
                           executor=SerialExecutor(sim), on_rollout=print)
 
-Rollout ``k`` (0-based, over the whole run) is thrown at the scenario's cup
-for ``k``; a batch that straddles a cup move gives each rollout its own cup
-(the learner sees every rollout's cup in the records it is told).  The cup
-position passed to ``ask`` is the cup of the batch's first rollout: "the true
-position is always given to the robot before each rollout" (section 1.3).
+Batches and cups:
+
+* A batch is thrown at one cup: the cup passed to ``ask``, the scenario's
+  cup for the batch's first rollout (rollouts are counted over the whole run,
+  0-based).  "The true position is always given to the robot before each
+  rollout" (section 1.3): the cup moves between batches, never inside one.
+  With a batch learner the cup therefore moves at the first batch boundary
+  at or after the scenario's move (FD's batches of 20 under ``shifting``
+  with ``every=10``: a new cup every batch, at rollouts 0, 20, 40, ...).
+* Every evaluated rollout is told.  The last batch, cut to the requested
+  number of rollouts, and a batch cut short by Ctrl-C or a stop signal are
+  told as the prefix that was evaluated, so ``tell`` may receive fewer
+  rollouts than were asked for (the conformance kit checks that learners
+  accept it).
 """
 
 from __future__ import annotations
 
+import difflib
 import math
 import time
+import typing
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -60,8 +71,12 @@ class LearnResult:
 
 def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None, n_updates: int | None = None,
                  writer=None, executor=None, on_rollout: Callable[[int, Rollout], None] | None = None,
-                 record_trajectory: bool = False) -> LearnResult:
+                 record_trajectory: bool = False,
+                 until: Callable[[LearnResult], bool] | None = None) -> LearnResult:
     """Run until ``n_rollouts`` rollouts or ``n_updates`` learner updates (whichever is given).
+
+    ``until(result)``, checked after every batch, ends the run early when it
+    returns true (benchmarks stop at the first success this way).
 
     Every rollout is appended to ``writer`` (a store ``RunWriter``) the moment
     its batch returns, before the learner is told, so an interruption at any
@@ -97,10 +112,17 @@ def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None,
             return False
         if n_updates is not None and result.n_updates >= n_updates:
             return False
-        asked = learner.ask(simulator.cup_position(scenario.cup_distance(k)))  # (n_batch, P)
-        # the last batch is cut to the requested number of rollouts (and then not told: the run is over)
+        cup = simulator.cup_position(scenario.cup_distance(k))  # (3,): the batch's one cup
+        asked = np.asarray(learner.ask(cup))  # (n_batch, P)
+        if asked.ndim != 2 or asked.shape[0] < 1:
+            from .errors import PluginError
+
+            raise PluginError(f"learner {getattr(learner, 'name', type(learner).__name__)!r}: ask() returned an "
+                              f"array of shape {asked.shape}; a batch is (n_batch >= 1, n_params)",
+                              "fix the learner (beerpong_core.testing.check_learner finds this)")
+        # the last batch is cut to the requested number of rollouts (and its prefix told, as any other batch)
         batch = asked if n_rollouts is None else asked[: n_rollouts - k]
-        cups = np.array([simulator.cup_position(scenario.cup_distance(k + j)) for j in range(len(batch))])
+        cups = np.repeat(cup[None, :], len(batch), axis=0)  # (n, 3)
         try:
             rollouts = executor.map(batch, cups, record_trajectory, lambda: stop.set)  # in order; a prefix on Ctrl-C
         except ExecutorError as exc:  # a worker died: store what it returned first, then end the run with the error
@@ -108,10 +130,10 @@ def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None,
             raise
         keep(rollouts)
         k += len(rollouts)
-        if len(rollouts) == len(asked) and not stop.set:
+        if rollouts:
             learner.tell(rollouts)
             result.n_updates += 1
-        return True
+        return not (until is not None and until(result))
 
     try:
         with stop:
@@ -169,7 +191,16 @@ class _StopFlag:
             signal.signal(sig, previous)
 
 
-def _parse_value(key: str, text: str, kind: type) -> Any:
+def _parse_value(key: str, text: str, kind: Any, option: str = "--set") -> Any:
+    args = typing.get_args(kind)
+    if args:  # X | None
+        if type(None) in args and text.strip().lower() in ("none", "null", ""):
+            return None
+        others = [a for a in args if a is not type(None)]
+        if len(others) == 1:
+            return _parse_value(key, text, others[0], option)
+        raise ConfigError(f"{option} {key}: its type {kind} cannot be given on the command line",
+                          "set it from Python instead")
     try:
         if kind is bool:
             low = text.strip().lower()
@@ -187,22 +218,38 @@ def _parse_value(key: str, text: str, kind: type) -> Any:
             return value
         return kind(text)
     except (TypeError, ValueError):
-        raise ConfigError(f"--set {key}={text}: expected a value of type {kind.__name__}",
-                          f"give {key} a {kind.__name__}, e.g. --set {key}={ {int: '10', float: '0.5', bool: 'true'}.get(kind, 'VALUE') }") from None
+        raise ConfigError(f"{option} {key}={text}: expected a value of type {kind.__name__}",
+                          f"give {key} a {kind.__name__}, e.g. {option} {key}={ {int: '10', float: '0.5', bool: 'true'}.get(kind, 'VALUE') }") from None
 
 
-def parse_settings(items: Sequence[str], declared: dict[str, type], owner: str) -> dict[str, Any]:
-    """``["key=value", ...]`` -> typed keyword arguments, validated against ``declared`` (name -> type)."""
+def parse_settings(items: Sequence[str], declared: Mapping[str, Any], owner: str, *, option: str = "--set",
+                   what: str = "hyperparameter") -> dict[str, Any]:
+    """``["key=value", ...]`` -> typed keyword arguments, validated against ``declared`` (name -> type).
+
+    ``option`` names the command-line option in messages (``--set``,
+    ``--scenario-set``) and ``what`` the kind of setting.  A type ``X | None``
+    also takes ``none``.
+    """
     out: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ConfigError(f"--set {item!r} is not of the form key=value", "write --set key=value")
+            raise ConfigError(f"{option} {item!r} is not of the form key=value", f"write {option} key=value")
         if key not in declared:
-            known = ", ".join(f"{k} ({t.__name__})" for k, t in declared.items()) or "none"
-            raise ConfigError(f"{owner} has no hyperparameter {key!r}", f"use one of: {known}")
+            known = ", ".join(f"{k} ({type_name(t)})" for k, t in declared.items()) or "none"
+            close = difflib.get_close_matches(key, list(declared), n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ConfigError(f"{owner} has no {what} {key!r}", f"{hint}use one of: {known}")
         if key in out:
-            raise ConfigError(f"--set {key} is given twice", f"give each hyperparameter once (keep one of the values)")
-        out[key] = _parse_value(key, value, declared[key])
+            raise ConfigError(f"{option} {key} is given twice", f"give each {what} once (keep one of the values)")
+        out[key] = _parse_value(key, value, declared[key], option)
     return out
+
+
+def type_name(kind: Any) -> str:
+    """``float``, ``int``, ``float or none``: how a declared type reads in messages."""
+    args = typing.get_args(kind)
+    if args:
+        return " or ".join("none" if a is type(None) else getattr(a, "__name__", str(a)) for a in args)
+    return getattr(kind, "__name__", str(kind))

@@ -51,11 +51,22 @@ class Lazy:
         self._obj: Any = None
 
     def resolve(self) -> Any:
+        """The named object; :class:`PluginError` naming the target if its module or the name is missing."""
         if self._obj is None:
             import importlib
 
             module, _, name = self.target.partition(":")
-            self._obj = getattr(importlib.import_module(module), name)
+            try:
+                obj = importlib.import_module(module)
+                for part in name.split("."):
+                    obj = getattr(obj, part)
+            except ImportError as exc:
+                raise PluginError(f"{self!r}: module {module!r} does not import ({type(exc).__name__}: {exc})",
+                                  "install the distribution that provides it, or fix the name in its registration") from None
+            except AttributeError:
+                raise PluginError(f"{self!r}: module {module!r} has no {name!r}",
+                                  "fix the name in the plugin's registration (bp plugins --check finds this)") from None
+            self._obj = obj
         return self._obj
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:

@@ -1,9 +1,15 @@
-"""The four protocols a plugin implements: Simulator, Policy, Learner, Scenario.
+"""The three protocols a plugin implements: Simulator, Learner, Scenario.
 
 They are :func:`typing.runtime_checkable` :class:`typing.Protocol` classes:
 a plugin needs no base class, only these methods and attributes.
 ``isinstance(obj, Simulator)`` checks that the names exist; the conformance
 checks in :mod:`beerpong_core.testing` check behaviour.
+
+A simulator composes its own policy (the Drake simulator, the DMP of
+:mod:`beerpong_core.dmp`) and tells learners the parameter layout in its
+:class:`~beerpong_core.task.Task` (``parameter_names``).  The ``Policy``
+protocol of beerpong 0.1, which nothing used, is deprecated: importing it
+warns.
 
 Units everywhere: metres, seconds, radians, world frame with ``z`` up and
 ``y`` pointing from the robot to the cup.
@@ -17,33 +23,7 @@ import numpy as np
 
 from .rollout import Rollout
 
-__all__ = ["Simulator", "Policy", "Learner", "Scenario"]
-
-
-@runtime_checkable
-class Policy(Protocol):
-    """Maps a parameter vector to a joint-space trajectory.
-
-    Attributes
-    ----------
-    n_params:
-        Length of the parameter vector (15 for the paper's DMP).
-    joint_names:
-        Names of the joints the trajectory drives, in column order.
-    """
-
-    n_params: int
-    joint_names: tuple[str, ...]
-
-    def trajectory(self, params: np.ndarray, dt: float, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Integrate the policy.
-
-        ``params``: (n_params,) float.  Returns ``(t, q, qd, qdd)``: times
-        (n,) from 0 to ``duration`` inclusive at spacing ``dt`` (s), joint
-        positions (n, n_joints) rad, velocities rad/s and accelerations rad/s^2.
-        Raises :class:`ValueError` for parameters of the wrong shape or not finite.
-        """
-        ...
+__all__ = ["Simulator", "Learner", "Scenario"]
 
 
 @runtime_checkable
@@ -103,14 +83,20 @@ class Simulator(Protocol):
         """Safe ``(low, high)`` bounds (n_params,) each, for learners that need a box."""
         ...
 
+    # Optional: ``task() -> beerpong_core.task.Task``, the scene's facts for learners (cup geometry, table
+    # extent, episode length, parameter names).  Without it, learners get a Task of the members above only.
+
 
 @runtime_checkable
 class Scenario(Protocol):
     """Decides where the cup stands for each rollout.
 
     ``cup_distance(k)`` is the cup distance (m) for rollout ``k`` (0-based,
-    counted over the whole run).  It must be a pure function of ``k`` and the
-    scenario's own configuration (seeded), so a run can be replayed.
+    counted over the whole run), inside the simulator's ``cup_range``.  It
+    must be a pure function of ``k`` and the scenario's own configuration
+    (seeded), so a run can be replayed.  A batch is thrown at the cup of its
+    first rollout (:mod:`beerpong_core.learning`).  The factory may declare
+    ``options`` (name -> type): what ``--scenario-set key=value`` accepts.
     """
 
     name: str
@@ -127,27 +113,35 @@ class Scenario(Protocol):
 class Learner(Protocol):
     """A policy-search algorithm with an ask/tell interface.
 
-    Life cycle::
+    Life cycle (:class:`beerpong_core.experiment.Experiment` runs it)::
 
         learner = LearnerClass(**hyperparameters)
-        learner.setup(n_params, bounds, initial, seed)
-        learner.warm_start(stored_rollouts)      # optional
+        learner.setup(n_params, bounds, initial, seed, task=task)   # task= if setup accepts it
+        learner.warm_start(stored_rollouts)      # only if it declares the "warm_start" capability
         while ...:
-            batch = learner.ask(cup_position)    # (n_batch, n_params)
+            batch = learner.ask(cup_position)    # (n_batch, n_params), all thrown at this cup
             rollouts = [simulate(p, cup) for p in batch]
-            learner.tell(rollouts)               # same order as asked
+            learner.tell(rollouts)               # same order as asked; may be a prefix of the batch
 
     Hyperparameters are the keyword arguments of ``__init__`` and must be
     declared in the class attribute ``hyperparameters`` (name -> type) so the
     CLI's ``--set`` can validate them; learned state lives in attributes
     ending in ``_`` (``theta_``, ``best_params_``), set by ``setup``.
+    Optional class attributes: ``capabilities`` (``"warm_start"``,
+    ``"model_file"``; :data:`beerpong_core.learner.CAPABILITIES`) and
+    ``batch_size`` (rollouts per ``ask``, default 1).
+    :class:`beerpong_core.learner.BaseLearner` provides all of it.
     """
 
     name: str
     hyperparameters: Mapping[str, type]
 
     def setup(self, n_params: int, bounds: tuple[np.ndarray, np.ndarray], initial: np.ndarray, seed: int) -> None:
-        """Reset the learned state; ``initial`` (n_params,) is the first mean/guess."""
+        """Reset the learned state; ``initial`` (n_params,) is the first mean/guess.
+
+        A learner that accepts a ``task`` keyword gets the simulator's
+        :class:`~beerpong_core.task.Task` (scene facts, parameter names).
+        """
         ...
 
     def warm_start(self, rollouts: Sequence[Rollout]) -> None:
@@ -159,9 +153,47 @@ class Learner(Protocol):
         ...
 
     def tell(self, rollouts: Sequence[Rollout]) -> None:
-        """Observe the rollouts of the last ``ask``, in the same order."""
+        """Observe the rollouts of the last ``ask``, in the same order (a prefix when the run ended inside the batch)."""
         ...
 
     def get_params(self) -> dict[str, Any]:
         """The hyperparameters, as passed to ``__init__``."""
         ...
+
+
+def __getattr__(name: str) -> Any:
+    if name == "Policy":
+        import warnings
+
+        warnings.warn("beerpong_core.protocols.Policy is deprecated and unused: a simulator composes its own policy "
+                      "and describes the parameters in its Task (beerpong_core.task)", DeprecationWarning, stacklevel=2)
+        return _Policy
+    raise AttributeError(f"module 'beerpong_core.protocols' has no attribute {name!r}")
+
+
+@runtime_checkable
+class _Policy(Protocol):
+    """Maps a parameter vector to a joint-space trajectory.
+
+    Attributes
+    ----------
+    n_params:
+        Length of the parameter vector (15 for the paper's DMP).
+    joint_names:
+        Names of the joints the trajectory drives, in column order.
+    """
+
+    n_params: int
+    joint_names: tuple[str, ...]
+
+    def trajectory(self, params: np.ndarray, dt: float, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Integrate the policy.
+
+        ``params``: (n_params,) float.  Returns ``(t, q, qd, qdd)``: times
+        (n,) from 0 to ``duration`` inclusive at spacing ``dt`` (s), joint
+        positions (n, n_joints) rad, velocities rad/s and accelerations rad/s^2.
+        Raises :class:`ValueError` for parameters of the wrong shape or not finite.
+        """
+        ...
+
+

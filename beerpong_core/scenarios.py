@@ -4,10 +4,17 @@
 * ``shifting``: the paper's shifting cup (sections 1.3 and 3.2): a new cup
   distance drawn from U[low, high] every ``every`` rollouts (10 by default),
   seeded.  The first block uses the given ``cup`` when one is given, so a
-  shifting run can start where a static run stood.
+  shifting run can start where a static run stood.  Options
+  (``bp learn --scenario-set key=value``): ``every``, ``low``, ``high``
+  (default: the simulator's cup range).
 
 Both are pure functions of the rollout index: ``cup_distance(k)`` for any
 ``k`` in any order gives the same answer, so a run can be replayed.
+
+A scenario factory is called as ``factory(cup=..., cup_range=..., seed=...,
+**options)``: ``cup`` is ``--cup`` or the simulator's default, ``cup_range``
+the simulator's, ``seed`` the run's; ``options`` are the user's settings,
+checked against the factory's ``options`` attribute (name -> type) first.
 """
 
 from __future__ import annotations
@@ -24,8 +31,9 @@ __all__ = ["StaticScenario", "ShiftingScenario"]
 
 class StaticScenario:
     name = "static"
+    options: Mapping[str, Any] = {}
 
-    def __init__(self, cup: float, **_: Any) -> None:
+    def __init__(self, cup: float, cup_range: tuple[float, float] | None = None, seed: int = 0) -> None:
         if cup is None or not np.isfinite(cup):
             raise ConfigError(f"the static scenario needs a finite cup distance, got {cup!r}", "pass --cup METRES")
         self.cup = float(cup)
@@ -39,17 +47,24 @@ class StaticScenario:
 
 class ShiftingScenario:
     name = "shifting"
+    options: Mapping[str, Any] = {"every": int, "low": float | None, "high": float | None}
 
     def __init__(self, cup: float | None = None, cup_range: tuple[float, float] = (2.0, 3.7), every: int = 10,
-                 seed: int = 0, first_cup: float | None = None, **_: Any) -> None:
+                 seed: int = 0, first_cup: float | None = None, low: float | None = None,
+                 high: float | None = None) -> None:
         try:
-            low, high = (float(x) for x in cup_range)
+            range_low, range_high = (float(x) for x in cup_range)
         except (TypeError, ValueError):
             raise ConfigError(f"bad cup range {cup_range!r}", "give two numbers (low, high)") from None
+        low = range_low if low is None else float(low)
+        high = range_high if high is None else float(high)
         if not (np.isfinite(low) and np.isfinite(high) and low <= high):
-            raise ConfigError(f"bad cup range {cup_range!r}", "give (low, high) with low <= high")
-        if int(every) < 1:
-            raise ConfigError(f"the cup must move every >= 1 rollouts, got {every}", "use every >= 1")
+            raise ConfigError(f"bad cup range ({low}, {high})", "give low <= high (--scenario-set low=2.2 --scenario-set high=3.4)")
+        if low < range_low - 1e-9 or high > range_high + 1e-9:
+            raise ConfigError(f"the shifting range [{low}, {high}] m leaves the simulator's cup range "
+                              f"[{range_low}, {range_high}] m", f"choose low and high within [{range_low}, {range_high}]")
+        if isinstance(every, bool) or int(every) != every or int(every) < 1:
+            raise ConfigError(f"the cup must move every >= 1 rollouts, got {every}", "use --scenario-set every=10")
         self.low, self.high, self.every, self.seed = low, high, int(every), int(seed)
         self.first_cup = first_cup if first_cup is not None else cup
 

@@ -1,17 +1,36 @@
-"""Conformance checks for plugin authors (like scikit-learn's ``check_estimator``).
+"""The conformance kit for plugin authors (like scikit-learn's ``check_estimator`` and gymnasium's ``check_env``).
 
-Run them in your plugin's own test suite::
+In a plugin's own test file, three lines run every check, one pytest test each::
 
-    from beerpong_core.testing import check_simulator, check_learner
+    from beerpong_core.testing import parametrize_with_checks
 
-    def test_my_simulator():
-        check_simulator(MySimulator())
+    @parametrize_with_checks(learners=[MyLearner], scenarios=[MyScenario], simulators=[MySimulator])
+    def test_conformance(check):
+        check()
 
-    def test_my_learner():
-        check_learner(MyLearner)
+Or call a whole group at once: ``check_learner(MyLearner)``,
+``check_simulator(MySimulator())``, ``check_scenario(MyScenario, cup_range=(2, 3.7))``.
+``bp plugins --check`` runs the same checks on every installed plugin and
+prints a line per check; beerpong's own suite runs them on every registered
+plugin (``tests/test_conformance.py``).
 
-Each check raises :class:`AssertionError` with a message naming the broken
-rule; the built-in plugins pass them (see ``tests/test_conformance.py``).
+A failed check raises :class:`AssertionError` naming the plugin, the check
+and the missing member or the broken contract.  What is checked:
+
+* learners: a ``name``; ``hyperparameters`` naming exactly the ``__init__``
+  keywords, each with a default of the declared type; ``get_params``; known
+  ``capabilities``; ``ask`` within the bounds, of ``batch_size`` rows, for 40
+  rollouts (past any initial design, into the planning); the same proposals
+  for the same seed; learned state in attributes ending ``_``; ``tell``
+  accepting a prefix of the batch; ``warm_start`` with rollouts from other
+  cups; and in the learning loop, one cup per batch and every rollout told.
+* simulators: the protocol's members; a JSON config; the cup range and
+  positions; bounds and initial parameters; determinism; the record of what
+  was simulated; reward in [0, 1]; bad parameters giving
+  ``invalid_parameters`` instead of raising; a ``task()`` consistent with the rest.
+* scenarios: a ``name``; the factory taking ``cup``, ``cup_range`` and
+  ``seed``; declared ``options``; ``cup_distance`` a pure function of ``k``
+  inside the simulator's cup range; a JSON config.
 """
 
 from __future__ import annotations
@@ -19,57 +38,241 @@ from __future__ import annotations
 import inspect
 import json
 import math
-from typing import Any
+import typing
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
 from .protocols import Learner, Scenario, Simulator
 from .rollout import STATUSES, Bounce, Rollout
 
-__all__ = ["check_simulator", "check_learner", "check_scenario", "LineSimulator", "assert_user_error", "last_json"]
+__all__ = ["Check", "check_simulator", "check_learner", "check_scenario", "learner_checks", "simulator_checks",
+           "scenario_checks", "registry_checks", "parametrize_with_checks", "LineSimulator", "assert_user_error",
+           "last_json"]
+
+#: Rollouts the learner checks run: past OSP's 8-rollout initial design, well into its planning.
+LEARNER_ROLLOUTS = 40
+
+
+@dataclass(frozen=True)
+class Check:
+    """One named conformance check of one plugin; call it to run it (raises :class:`AssertionError`)."""
+
+    kind: str  # "learner", "simulator", "scenario"
+    plugin: str  # the plugin's name
+    name: str  # the check's name
+    run: Callable[[], None]
+
+    @property
+    def id(self) -> str:
+        return f"{self.kind}:{self.plugin}:{self.name}"
+
+    def __call__(self) -> None:
+        try:
+            self.run()
+        except AssertionError as exc:
+            raise AssertionError(f"{self.kind} {self.plugin!r} fails {self.name}: {exc}") from None
+
+
+def _fail(message: str) -> None:
+    raise AssertionError(message)
+
+
+def _resolve(obj: Any) -> Any:
+    from .plugins import Lazy
+
+    return obj.resolve() if isinstance(obj, Lazy) else obj
+
+
+# ====================================================================== simulator
+def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str | None = None) -> list[Check]:
+    """The Simulator contract, as named checks; ``sim`` is a simulator or a zero-argument factory of one."""
+    state: dict[str, Any] = {}
+
+    def get() -> Any:
+        if "sim" not in state:
+            obj = _resolve(sim)
+            state["sim"] = obj() if (callable(obj) and not hasattr(obj, "simulate")) or isinstance(obj, type) else obj
+        return state["sim"]
+
+    def members() -> None:
+        s = get()
+        missing = [m for m in ("name", "n_params", "cup_range", "default_cup", "cup_position", "simulate", "config",
+                               "initial_parameters", "parameter_bounds") if not hasattr(s, m)]
+        if missing:
+            _fail(f"missing Simulator members {missing} (see beerpong_core.protocols.Simulator)")
+        assert isinstance(s, Simulator)
+        if not (isinstance(s.name, str) and s.name):
+            _fail(f"name must be a non-empty str, got {s.name!r}")
+
+    def config() -> None:
+        try:
+            json.dumps(get().config())
+        except TypeError as exc:
+            _fail(f"config() is not JSON-serialisable: {exc}")
+
+    def cups() -> None:
+        s = get()
+        low, high = (float(x) for x in s.cup_range)
+        if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+            _fail(f"cup_range {s.cup_range!r} must be finite (low, high) with low <= high")
+        if not low <= s.default_cup <= high:
+            _fail(f"default_cup {s.default_cup} lies outside cup_range {s.cup_range}")
+        for d in (low, s.default_cup, high):
+            cup = np.asarray(s.cup_position(d), dtype=float)
+            if cup.shape != (3,) or not np.all(np.isfinite(cup)):
+                _fail(f"cup_position({d}) must give 3 finite numbers, got {cup!r}")
+            if abs(cup[1] - d) > 1e-9:
+                _fail(f"cup_position(d)[1] must equal the distance d (y is the distance): {cup[1]} for {d}")
+
+    def bounds() -> None:
+        s = get()
+        lo, hi = (np.asarray(b, dtype=float) for b in s.parameter_bounds())
+        if not (lo.shape == hi.shape == (s.n_params,) and np.all(lo <= hi)):
+            _fail(f"parameter_bounds must be two ({s.n_params},) arrays with low <= high, got {lo.shape}, {hi.shape}")
+        p = np.asarray(s.initial_parameters(np.random.default_rng(seed)), dtype=float)
+        if p.shape != (s.n_params,):
+            _fail(f"initial_parameters gave shape {p.shape}, expected ({s.n_params},)")
+        if not np.all((p >= lo) & (p <= hi)):
+            _fail("initial_parameters lie outside parameter_bounds; a learner clipping them would not start there")
+
+    def simulate() -> None:
+        s = get()
+        rng = np.random.default_rng(seed)
+        cup = np.asarray(s.cup_position(s.default_cup), dtype=float)
+        for _ in range(n_random):
+            p = np.asarray(s.initial_parameters(rng), dtype=float)
+            a, b = s.simulate(p, cup), s.simulate(p, cup)
+            if not isinstance(a, Rollout):
+                _fail(f"simulate must return a beerpong_core.rollout.Rollout, got {type(a).__name__}")
+            if a != b:
+                _fail("simulate is not deterministic: equal inputs gave different rollouts")
+            if a.status not in STATUSES:
+                _fail(f"status {a.status!r} is not one of {STATUSES}")
+            if not np.array_equal(a.parameters, p):
+                _fail("the rollout must record the parameters it simulated")
+            if not np.allclose(a.cup_position, cup):
+                _fail("the rollout must record the cup it was thrown at")
+            if not 0.0 <= a.reward <= 1.0:
+                _fail(f"reward must lie in [0, 1], got {a.reward}")
+            if not all(b_.time >= a.release_time - 1e-9 for b_ in a.bounces):
+                _fail("bounces must come after the release")
+
+    def bad_parameters() -> None:
+        s = get()
+        cup = s.cup_position(s.default_cup)
+        for bad in (np.full(s.n_params, np.nan), np.full(s.n_params, np.inf), np.zeros(s.n_params + 1)):
+            try:
+                r = s.simulate(bad, cup)
+            except Exception as exc:  # noqa: BLE001 - the contract is not to raise
+                _fail(f"simulate raised {type(exc).__name__} for bad parameters; return status invalid_parameters")
+            if not (r.status == "invalid_parameters" and r.reward == 0.0):
+                _fail(f"bad parameters must give status invalid_parameters and reward 0, got {r.status!r}, {r.reward}")
+
+    def task() -> None:
+        from .task import Task, task_of
+
+        s = get()
+        t = task_of(s)
+        assert isinstance(t, Task)
+        if t.n_params != s.n_params:
+            _fail(f"task().n_params {t.n_params} differs from n_params {s.n_params}")
+        lo, hi = (np.asarray(b, dtype=float) for b in s.parameter_bounds())
+        if not (np.array_equal(t.bounds[0], lo) and np.array_equal(t.bounds[1], hi)):
+            _fail("task().bounds differ from parameter_bounds()")
+        if tuple(t.cup_range) != tuple(float(x) for x in s.cup_range) or t.default_cup != s.default_cup:
+            _fail("task()'s cup_range / default_cup differ from the simulator's")
+        if len(set(t.parameter_names)) != t.n_params:
+            _fail("task().parameter_names must be n_params distinct names")
+        json.dumps(t.to_dict())
+
+    label = label or getattr(_resolve(sim), "name", None) or type(sim).__name__
+    return [Check("simulator", str(label), f.__name__, f)
+            for f in (members, config, cups, bounds, simulate, bad_parameters, task)]
 
 
 def check_simulator(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
-    """The Simulator contract: protocol, config, bounds, determinism, never raising on bad parameters."""
-    assert isinstance(sim, Simulator), f"{type(sim).__name__} lacks Simulator members (see beerpong_core.protocols)"
-    cfg = sim.config()
-    try:
-        json.dumps(cfg)
-    except TypeError as exc:
-        raise AssertionError(f"config() is not JSON-serialisable: {exc}") from None
-    low, high = sim.cup_range
-    assert low <= sim.default_cup <= high, "default_cup lies outside cup_range"
-    cup = np.asarray(sim.cup_position(sim.default_cup), dtype=float)
-    assert cup.shape == (3,) and np.all(np.isfinite(cup)), "cup_position must give 3 finite numbers"
-    assert abs(cup[1] - sim.default_cup) < 1e-9, "cup_position(d)[1] must equal the distance d"
-    lo, hi = (np.asarray(b, dtype=float) for b in sim.parameter_bounds())
-    assert lo.shape == hi.shape == (sim.n_params,) and np.all(lo <= hi), "parameter_bounds must be two (n_params,) arrays, low <= high"
-    rng = np.random.default_rng(seed)
-    for _ in range(n_random):
-        p = np.asarray(sim.initial_parameters(rng), dtype=float)
-        assert p.shape == (sim.n_params,), f"initial_parameters gave shape {p.shape}, expected ({sim.n_params},)"
-        a, b = sim.simulate(p, cup), sim.simulate(p, cup)
-        assert isinstance(a, Rollout), "simulate must return a beerpong_core.rollout.Rollout"
-        assert a == b, "simulate is not deterministic: equal inputs gave different rollouts"
-        assert a.status in STATUSES
-        assert np.array_equal(a.parameters, p), "the rollout must record the parameters it simulated"
-        assert np.allclose(a.cup_position, cup), "the rollout must record the cup it was thrown at"
-        assert 0.0 <= a.reward <= 1.0 or a.status != "ok", "reward must lie in [0, 1]"
-        assert all(b_.time >= a.release_time - 1e-9 for b_ in a.bounces), "bounces must come after release"
-    for bad in (np.full(sim.n_params, np.nan), np.full(sim.n_params, np.inf), np.zeros(sim.n_params + 1)):
-        r = sim.simulate(bad, cup)
-        assert r.status == "invalid_parameters" and r.reward == 0.0, \
-            "bad parameters must give status invalid_parameters and reward 0, not raise"
+    """Run every simulator check on ``sim`` (an object, or a factory of one)."""
+    for check in simulator_checks(sim, n_random=n_random, seed=seed):
+        check()
 
 
-def check_scenario(scenario: Any, n: int = 50) -> None:
-    assert isinstance(scenario, Scenario), f"{type(scenario).__name__} lacks Scenario members"
-    first = [scenario.cup_distance(k) for k in range(n)]
-    again = [scenario.cup_distance(k) for k in reversed(range(n))][::-1]
-    assert first == again, "cup_distance(k) must be a pure function of k"
-    json.dumps(scenario.config())
+# ======================================================================= scenario
+def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7), cup: float | None = None,
+                    n: int = 200, label: str | None = None) -> list[Check]:
+    """The Scenario contract as named checks; ``scenario`` is a factory (class) or a ready object.
+
+    A factory is called as the experiment calls it: ``factory(cup=..., cup_range=..., seed=...)``.
+    """
+    cup = float(np.mean(cup_range)) if cup is None else cup
+    state: dict[str, Any] = {}
+    target = _resolve(scenario)
+    is_factory = callable(target) and not hasattr(target, "cup_distance") or isinstance(target, type)
+
+    def get(seed: int = 0) -> Any:
+        if not is_factory:
+            return target
+        if seed not in state:
+            try:
+                state[seed] = target(cup=cup, cup_range=tuple(cup_range), seed=seed)
+            except TypeError as exc:
+                _fail(f"the factory must accept cup=, cup_range= and seed= keywords: {exc}")
+        return state[seed]
+
+    def members() -> None:
+        s = get()
+        missing = [m for m in ("name", "cup_distance", "config") if not hasattr(s, m)]
+        if missing:
+            _fail(f"missing Scenario members {missing} (see beerpong_core.protocols.Scenario)")
+        assert isinstance(s, Scenario)
+        if not (isinstance(s.name, str) and s.name):
+            _fail(f"name must be a non-empty str, got {getattr(s, 'name', None)!r}")
+
+    def options() -> None:
+        declared = getattr(target, "options", {}) or {}
+        if not isinstance(declared, typing.Mapping):
+            _fail(f"options must map option names to types, got {type(declared).__name__}")
+        if is_factory:
+            sig = inspect.signature(target)
+            accepts_any = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
+            missing = [k for k in declared if k not in sig.parameters and not accepts_any]
+            if missing:
+                _fail(f"declared options {missing} are not keyword arguments of the factory")
+
+    def pure() -> None:
+        s = get()
+        first = [s.cup_distance(k) for k in range(n)]
+        again = [s.cup_distance(k) for k in reversed(range(n))][::-1]
+        if first != again:
+            _fail("cup_distance(k) must be a pure function of k (asked in another order, it gave other cups)")
+
+    def in_range() -> None:
+        low, high = cup_range
+        for seed in (0, 1, 2) if is_factory else (0,):
+            s = get(seed)
+            for k in range(n):
+                d = s.cup_distance(k)
+                if not (isinstance(d, (int, float, np.floating)) and math.isfinite(d) and low - 1e-9 <= d <= high + 1e-9):
+                    _fail(f"cup_distance({k}) = {d!r} m lies outside the simulator's cup range [{low}, {high}] m")
+
+    def config() -> None:
+        try:
+            json.dumps(get().config())
+        except TypeError as exc:
+            _fail(f"config() is not JSON-serialisable: {exc}")
+
+    label = label or getattr(target, "name", None) or type(target).__name__
+    return [Check("scenario", str(label), f.__name__, f) for f in (members, options, pure, in_range, config)]
 
 
+def check_scenario(scenario: Any, n: int = 200, *, cup_range: tuple[float, float] = (2.0, 3.7)) -> None:
+    """Run every scenario check on ``scenario`` (a factory or an object)."""
+    for check in scenario_checks(scenario, cup_range=cup_range, n=n):
+        check()
+
+
+# ======================================================================= learner
 class LineSimulator:
     """A tiny exact simulator for learner tests: ``d2 = a . theta + c``, reward Gaussian in ``d2 - cup``.
 
@@ -92,6 +295,12 @@ class LineSimulator:
         return {"a": self.a.tolist(), "c": self.c, "width": self.width}
 
     def cup_position(self, distance: float) -> np.ndarray:
+        from .errors import ConfigError
+
+        low, high = self.cup_range
+        if not (math.isfinite(distance) and low - 1e-9 <= distance <= high + 1e-9):
+            raise ConfigError(f"cup distance {distance!r} m is outside the line's range [{low}, {high}] m",
+                              f"choose a cup distance between {low} and {high} m")
         return np.array([0.0, float(distance), 0.8])
 
     def initial_parameters(self, rng: np.random.Generator) -> np.ndarray:
@@ -117,46 +326,272 @@ class LineSimulator:
                        release_velocity=[0, 3, 1], final_position=[0, d2, 0.82], end_time=1.0)
 
 
-def check_learner(cls: type, *, n_rounds: int = 4, seed: int = 0) -> None:
-    """The Learner contract on a :class:`LineSimulator`: hyperparameters, setup, ask/tell, reproducibility."""
-    declared = dict(getattr(cls, "hyperparameters", {}))
-    sig = inspect.signature(cls.__init__)
-    params = [p for p in sig.parameters.values() if p.name != "self"]
-    names = {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
-    assert set(declared) == names, (f"{cls.__name__}.hyperparameters {sorted(declared)} must name exactly the "
-                                    f"__init__ keyword arguments {sorted(names)}")
-    for p in params:
-        assert p.default is not inspect.Parameter.empty, f"hyperparameter {p.name} needs a default"
-    learner = cls()
-    assert isinstance(learner, Learner), f"{cls.__name__} lacks Learner members (see beerpong_core.protocols)"
-    assert learner.get_params() == {p.name: p.default for p in params}, "get_params() must return the __init__ values"
-    before = set(vars(learner))
-    sim = LineSimulator()
+def _init_keywords(cls: type) -> list[inspect.Parameter]:
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    return [p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
 
-    def run() -> list[np.ndarray]:
-        lr = cls()
-        lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
-        asked = []
-        for _ in range(n_rounds):
-            cup = sim.cup_position(sim.default_cup)
+
+def _fits(value: Any, kind: Any) -> bool:
+    from .experiment import _fits as fits
+
+    return fits(value, kind)
+
+
+def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0, label: str | None = None) -> list[Check]:
+    """The Learner contract as named checks, run on a :class:`LineSimulator`; ``cls`` is the class (or a :class:`Lazy`)."""
+    from .learner import CAPABILITIES
+
+    state: dict[str, Any] = {}
+
+    def klass() -> type:
+        if "cls" not in state:
+            state["cls"] = _resolve(cls)
+        return state["cls"]
+
+    def sim() -> LineSimulator:
+        return LineSimulator()
+
+    def fresh(seed_: int = seed):
+        from .experiment import setup_learner
+
+        lr = klass()()
+        setup_learner(lr, sim(), seed_)
+        return lr
+
+    def has_name() -> None:
+        name = getattr(klass(), "name", None)
+        if not (isinstance(name, str) and name):
+            _fail(f"{klass().__name__} has no 'name' (a class attribute: the registered name, e.g. name = \"mine\")")
+
+    def hyperparameters() -> None:
+        c = klass()
+        if not hasattr(c, "hyperparameters"):
+            _fail(f"{c.__name__} has no 'hyperparameters' (name -> type); subclass beerpong_core.learner.BaseLearner "
+                  "to have it read from __init__")
+        declared = dict(c.hyperparameters)
+        keywords = _init_keywords(c)
+        names = {p.name for p in keywords}
+        if set(declared) != names:
+            _fail(f"hyperparameters {sorted(declared)} must name exactly the __init__ keyword arguments {sorted(names)}")
+        for p in keywords:
+            if p.default is inspect.Parameter.empty:
+                _fail(f"hyperparameter {p.name} needs a default (bp learn builds the learner with none given)")
+            if not _fits(p.default, declared[p.name]):
+                _fail(f"hyperparameter {p.name} is declared {getattr(declared[p.name], '__name__', declared[p.name])} "
+                      f"but defaults to {p.default!r}")
+
+    def get_params() -> None:
+        c = klass()
+        lr = c()
+        if not isinstance(lr, Learner):
+            missing = [m for m in ("name", "hyperparameters", "setup", "warm_start", "ask", "tell", "get_params")
+                       if not hasattr(lr, m)]
+            _fail(f"missing Learner members {missing} (see beerpong_core.protocols.Learner)")
+        expected = {p.name: p.default for p in _init_keywords(c)}
+        if lr.get_params() != expected:
+            _fail(f"get_params() must return the __init__ values {expected}, got {lr.get_params()}")
+        again = c(**lr.get_params())
+        if again.get_params() != lr.get_params():
+            _fail("cls(**get_params()).get_params() must give the same values")
+
+    def capabilities() -> None:
+        c = klass()
+        caps = set(getattr(c, "capabilities", ()) or ())
+        unknown = caps - set(CAPABILITIES)
+        if unknown:
+            _fail(f"unknown capabilities {sorted(unknown)}; known: {list(CAPABILITIES)}")
+        if "model_file" in caps and not callable(getattr(c, "load_model", None)):
+            _fail("declares 'model_file' but has no load_model(path)")
+
+    def run(seed_: int = seed) -> tuple[list[np.ndarray], Any]:
+        key = ("run", seed_)
+        if key not in state:
+            s = sim()
+            lr = fresh(seed_)
+            lo, hi = s.parameter_bounds()
+            asked, done = [], 0
+            cup = s.cup_position(s.default_cup)
+            while done < n_rollouts:
+                batch = np.asarray(lr.ask(cup))
+                if batch.ndim != 2 or batch.shape[1] != s.n_params or batch.shape[0] < 1:
+                    _fail(f"ask must return (n_batch >= 1, n_params={s.n_params}), got shape {batch.shape} "
+                          f"after {done} rollouts")
+                if not np.all(np.isfinite(batch)):
+                    _fail(f"ask returned non-finite parameters after {done} rollouts")
+                if np.any(batch < lo - 1e-9) or np.any(batch > hi + 1e-9):
+                    _fail(f"ask left the parameter bounds after {done} rollouts")
+                lr.tell([s.simulate(p, cup) for p in batch])
+                asked.append(batch)
+                done += len(batch)
+            state[key] = (asked, lr)
+        return state[key]
+
+    def ask_tell() -> None:
+        run()
+
+    def batch_size() -> None:
+        from .experiment import batch_size_of
+
+        asked, lr = run()
+        declared = batch_size_of(lr)
+        sizes = sorted({len(b) for b in asked})
+        if sizes != [declared]:
+            _fail(f"batch_size is {declared} but ask returned batches of {sizes} (bp learn --updates counts on it)")
+
+    def reproducible() -> None:
+        first, _ = run(seed)
+        again, other = fresh(seed), fresh(seed + 1000)
+        s = sim()
+        cup = s.cup_position(s.default_cup)
+        same = True
+        for i, batch in enumerate(first):
+            b = np.asarray(again.ask(cup))
+            if not np.array_equal(b, batch):
+                _fail(f"the same seed must give the same proposals (batch {i} differs)")
+            again.tell([s.simulate(p, cup) for p in b])
+            if i < 3:  # a few batches of another seed
+                o = np.asarray(other.ask(cup))
+                same = same and np.array_equal(o, batch)
+                other.tell([s.simulate(p, cup) for p in o])
+        if same:
+            _fail("a different seed gave the same first proposals: is the seed passed to setup used?")
+
+    def learned_state() -> None:
+        c = klass()
+        before = set(vars(c()))
+        _, fitted = run()
+        new = set(vars(fitted)) - before
+        bad = [n for n in new if not n.startswith("_") and not n.endswith("_")]
+        if bad:
+            _fail(f"learned state must live in attributes ending in '_' (set by setup): {sorted(bad)}")
+
+    def tell_prefix() -> None:
+        s = sim()
+        lr = fresh()
+        cup = s.cup_position(s.default_cup)
+        for _ in range(3):
             batch = np.asarray(lr.ask(cup))
-            assert batch.ndim == 2 and batch.shape[1] == sim.n_params, "ask must return (n_batch, n_params)"
-            lo, hi = sim.parameter_bounds()
-            assert np.all(batch >= lo - 1e-9) and np.all(batch <= hi + 1e-9), "ask must stay within the bounds"
-            lr.tell([sim.simulate(p, cup) for p in batch])
-            asked.append(batch)
-        return asked, lr
+            cut = batch[: max(1, len(batch) // 2)]
+            lr.tell([s.simulate(p, cup) for p in cut])  # the run's budget ended inside the batch
+        batch = np.asarray(lr.ask(cup))
+        if batch.ndim != 2 or not np.all(np.isfinite(batch)):
+            _fail("after tell() of a prefix of the batch, ask() must still propose finite parameters")
 
-    first, fitted = run()
-    second, _ = run()
-    assert all(np.array_equal(a, b) for a, b in zip(first, second)), "the same seed must give the same proposals"
-    new = set(vars(fitted)) - before
-    public = [n for n in new if not n.startswith("_")]
-    bad = [n for n in public if not n.endswith("_")]
-    assert not bad, f"learned state must live in attributes ending in '_' (set by setup): {bad}"
-    fitted.warm_start([sim.simulate(np.zeros(sim.n_params), sim.cup_position(2.2))])
+    def warm_start() -> None:
+        s = sim()
+        lr = fresh()
+        caps = set(getattr(klass(), "capabilities", ()) or ())
+        stored = [s.simulate(s.initial_parameters(np.random.default_rng(k)), s.cup_position(d))
+                  for k, d in enumerate((2.2, 2.5, 3.3, 3.6))]
+        lr.warm_start(stored)
+        cup = s.cup_position(2.9)
+        batch = np.asarray(lr.ask(cup))
+        if batch.ndim != 2 or not np.all(np.isfinite(batch)):
+            _fail("after warm_start() with rollouts at other cups, ask() must propose finite parameters")
+        if "warm_start" in caps:
+            lr.tell([s.simulate(p, cup) for p in batch])
+
+    def learning_loop() -> None:
+        from .learning import run_learning
+        from .scenarios import ShiftingScenario
+
+        s = sim()
+        lr = fresh()
+        told: list[list[Rollout]] = []
+        asked: list[tuple[np.ndarray, int]] = []
+        original_ask, original_tell = lr.ask, lr.tell
+
+        def ask(cup_position):
+            batch = original_ask(cup_position)
+            asked.append((np.asarray(cup_position, dtype=float), len(batch)))
+            return batch
+
+        def tell(rollouts):
+            told.append(list(rollouts))
+            return original_tell(rollouts)
+
+        lr.ask, lr.tell = ask, tell
+        n = 23  # not a multiple of the common batch sizes: the last batch is cut
+        result = run_learning(s, lr, ShiftingScenario(cup_range=s.cup_range, every=3, seed=1), n_rollouts=n)
+        if sum(len(t) for t in told) != len(result.rollouts) or len(result.rollouts) != n:
+            _fail(f"every evaluated rollout must be told: {len(result.rollouts)} evaluated, "
+                  f"{sum(len(t) for t in told)} told")
+        for (cup, _), batch in zip(asked, told):
+            if not all(np.array_equal(r.cup_position, cup) for r in batch):
+                _fail("a batch must be thrown at the one cup it was asked for")
+
+    label = label or getattr(_resolve(cls), "name", None) or getattr(_resolve(cls), "__name__", "?")
+    return [Check("learner", str(label), f.__name__, f)
+            for f in (has_name, hyperparameters, get_params, capabilities, ask_tell, batch_size, reproducible,
+                      learned_state, tell_prefix, warm_start, learning_loop)]
 
 
+def check_learner(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """Run every learner check on the class ``cls``."""
+    for check in learner_checks(cls, n_rollouts=n_rollouts, seed=seed):
+        check()
+
+
+# ======================================================================= plugins
+def registry_checks(registry: Any = None, *, kinds: Sequence[str] = ("simulators", "learners", "scenarios")) -> list[Check]:
+    """Every check on every registered plugin (what ``bp plugins --check`` runs).
+
+    A registered factory that does not resolve (a :class:`~beerpong_core.plugins.Lazy`
+    naming a missing module or class) gives one failing ``resolves`` check.
+    """
+    from .plugins import get_registry
+
+    reg = get_registry() if registry is None else registry
+    out: list[Check] = []
+    cup_range: tuple[float, float] = (2.0, 3.7)
+    for kind in kinds:
+        for name, entry in sorted(reg.of(kind).items()):
+            label = name
+
+            def resolves(entry=entry) -> None:
+                _resolve(entry.factory)
+
+            try:
+                _resolve(entry.factory)
+            except Exception:  # noqa: BLE001 - reported by the check itself
+                out.append(Check(kind[:-1], label, "resolves", lambda entry=entry: _resolve_or_fail(entry)))
+                continue
+            out.append(Check(kind[:-1], label, "resolves", resolves))
+            if kind == "simulators":
+                out += simulator_checks(entry.factory, label=label)
+            elif kind == "learners":
+                out += learner_checks(entry.factory, label=label)
+            else:
+                out += scenario_checks(entry.factory, cup_range=cup_range, label=label)
+    return out
+
+
+def _resolve_or_fail(entry: Any) -> None:
+    try:
+        _resolve(entry.factory)
+    except Exception as exc:  # noqa: BLE001
+        _fail(f"its registered factory {entry.factory!r} does not import: {type(exc).__name__}: {exc}")
+
+
+def parametrize_with_checks(learners: Iterable[Any] = (), simulators: Iterable[Any] = (),
+                            scenarios: Iterable[Any] = (), *, cup_range: tuple[float, float] = (2.0, 3.7)):
+    """A ``pytest.mark.parametrize`` over every check of the given plugins (one test each, named by check).
+
+    ``learners``: classes; ``simulators``: objects or factories; ``scenarios``: factories or objects.
+    """
+    import pytest
+
+    checks: list[Check] = []
+    for cls in learners:
+        checks += learner_checks(cls)
+    for sim in simulators:
+        checks += simulator_checks(sim)
+    for sc in scenarios:
+        checks += scenario_checks(sc, cup_range=cup_range)
+    return pytest.mark.parametrize("check", checks, ids=[c.id for c in checks])
+
+
+# ============================================================= CLI test helpers
 def assert_user_error(result: Any, *fragments: str) -> str:
     """A ``click.testing`` result of a user mistake: exit 2, ``Error:``, every fragment, no traceback.
 

@@ -31,19 +31,14 @@ from report import machine, save
 
 
 def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) -> dict:
-    from beerpong_core.learning import run_learning
-    from beerpong_core.plugins import get_registry, resolve
-    from beerpong_core.scenarios import StaticScenario
-
-    reg = get_registry()
-    sim = reg.get("simulators", "drake").factory()
-    cls = resolve(reg.get("learners", learner).factory)
-    lr = cls(**settings.get(learner, {}))
-    lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
-
+    from beerpong_core.experiment import Experiment
     from metrics import entered_cup
 
-    first = {"k": None, "entry": None, "entries": 0}
+    exp = Experiment(learner=learner, scenario="static", cup=cup, seed=seed,
+                     learner_settings=settings.get(learner, {})).build()
+    sim, lr = exp.simulator_, exp.learner_
+    cup_position = sim.cup_position(cup)
+    first = {"k": None, "entry": None, "entries": 0, "policy": None}
 
     def on_rollout(k, r):
         if r.success and r.safe and first["k"] is None:  # only a throw a real arm can make counts
@@ -53,37 +48,22 @@ def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) ->
             if first["entry"] is None:
                 first["entry"] = k + 1
 
+    def until(res) -> bool:
+        # after every update: does the learner's own policy (theta_, evaluated without exploration noise, not
+        # counted as a rollout) succeed, the paper's "successful movement"?  For a sampling learner (FD, PoWER)
+        # the first successful rollout may be a lucky exploration sample; go on until both are known.
+        if first["policy"] is None:
+            last = res.rollouts[-1]
+            policy = last if np.array_equal(lr.theta_, last.parameters) else sim.simulate(lr.theta_, cup_position)
+            if policy.success and policy.safe:
+                first["policy"] = len(res.rollouts)
+        return first["policy"] is not None and first["k"] is not None
+
     t0 = time.perf_counter()
-    # One update at a time, until the learner's policy succeeds (or the budget ends), so that both measures
-    # are complete: the first successful rollout, which for a sampling learner (FD, PoWER) may be a lucky
-    # exploration sample, and the first update after which the learner's own policy (theta_, evaluated
-    # without exploration noise, not counted as a rollout) succeeds, the paper's "successful movement".
-    scenario = StaticScenario(cup)
-    cup_position = sim.cup_position(cup)
-    done, policy_success = 0, None
-    while done < budget and (policy_success is None or first["k"] is None):  # until both measures are known
-        res = run_learning(sim, lr, _Offset(scenario, done), n_updates=1, on_rollout=lambda k, r: on_rollout(k + done, r))
-        done += len(res.rollouts)
-        last = res.rollouts[-1]
-        policy = last if np.array_equal(lr.theta_, last.parameters) else sim.simulate(lr.theta_, cup_position)
-        if policy_success is None and policy.success and policy.safe:
-            policy_success = done
+    res = exp.run(n_rollouts=budget, on_rollout=on_rollout, until=until)
     return {"learner": learner, "seed": seed, "cup": cup, "first_success": first["k"],
-            "first_policy_success": policy_success, "rollouts": done,
+            "first_policy_success": first["policy"], "rollouts": len(res.rollouts),
             "first_entry": first["entry"], "entries": first["entries"], "seconds": round(time.perf_counter() - t0, 2)}
-
-
-class _Offset:
-    """The scenario seen from rollout ``offset`` on (static here, but keeps run_learning's indices honest)."""
-
-    def __init__(self, scenario, offset: int) -> None:
-        self.scenario, self.offset, self.name = scenario, offset, scenario.name
-
-    def cup_distance(self, k: int) -> float:
-        return self.scenario.cup_distance(k + self.offset)
-
-    def config(self):
-        return self.scenario.config()
 
 
 def summarise(rows: list[dict], budget: int) -> dict:

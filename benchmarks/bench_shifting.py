@@ -22,25 +22,15 @@ from report import machine, save
 
 
 def one_seed(seed: int, rollouts: int, every: int, warm_start: str | None) -> dict:
-    from beerpong_core.learning import run_learning
+    from beerpong_core.experiment import Experiment
     from beerpong_core.scenarios import ShiftingScenario
-    from beerpong_learners.osp import OneStepPilco
-    from beerpong_sim_drake.simulator import DrakeWamSimulator
+    from beerpong_sim_drake.config import DrakeSimConfig
     from metrics import entered_cup
 
-    prior = []
-    if warm_start:
-        from beerpong_core.store import open_store
-
-        with open_store(warm_start) as store:
-            prior = store.rollouts()
-    sim = DrakeWamSimulator()
-    lr = OneStepPilco()
-    lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
-    if prior:
-        lr.warm_start(prior)
-    scenario = ShiftingScenario(cup_range=sim.cup_range, every=every, seed=seed)
-    res = run_learning(sim, lr, scenario, n_rollouts=rollouts)
+    # the first block's cup is drawn too (bp learn --scenario shifting starts at --cup instead)
+    scenario = ShiftingScenario(cup_range=DrakeSimConfig().cup_range, every=every, seed=seed)
+    exp = Experiment(learner="osp", scenario=scenario, seed=seed, warm_start=(warm_start,) if warm_start else ())
+    res = exp.run(n_rollouts=rollouts)
     return {"seed": seed, "reward": [r.reward for r in res.rollouts], "success": [bool(r.success and r.safe) for r in res.rollouts],
             "entered": [entered_cup(r) for r in res.rollouts], "cups": [scenario.cup_distance(k) for k in range(rollouts)]}
 

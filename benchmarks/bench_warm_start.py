@@ -26,41 +26,27 @@ from report import machine, save
 
 
 def run(cup: float, seed: int, budget: int, data: str | None, settings: dict) -> dict:
-    from beerpong_core.learning import run_learning
-    from beerpong_core.scenarios import StaticScenario
-    from beerpong_core.store import open_store
-    from beerpong_learners.osp import OneStepPilco
-    from beerpong_sim_drake.simulator import DrakeWamSimulator
+    from beerpong_core.experiment import Experiment
     from metrics import entered_cup
 
-    prior = []
-    if data:
-        with open_store(data) as store:
-            prior = store.rollouts()
-    sim = DrakeWamSimulator().build()
-    lr = OneStepPilco(**settings)
-    lr.setup(sim.n_params, sim.parameter_bounds(), sim.initial_parameters(np.random.default_rng(seed)), seed)
-    if prior:
-        lr.warm_start(prior)
-    t0 = time.perf_counter()
-    first = first_entry = None
-    first_ask = None
-    entries = done = 0
-    scenario = StaticScenario(cup)
-    while done < budget and first is None:
-        res = run_learning(sim, lr, scenario, n_updates=1)
-        if first_ask is None:
-            first_ask = time.perf_counter() - t0  # the warm-start fits happen in the first ask
-        done += len(res.rollouts)
-        r = res.rollouts[-1]
+    exp = Experiment(learner="osp", cup=cup, seed=seed, learner_settings=settings,
+                     warm_start=(data,) if data else ()).build()
+    state = {"first": None, "entry": None, "entries": 0, "first_ask": None}
+
+    def on_rollout(k, r):
+        if state["first_ask"] is None:
+            state["first_ask"] = time.perf_counter() - t0  # the warm-start fits happen in the first ask
         if entered_cup(r):
-            entries += 1
-            first_entry = first_entry or done
-        if r.success and r.safe:
-            first = done
-    return {"cup": cup, "seed": seed, "warm": bool(prior), "first_success": first, "first_entry": first_entry,
-            "entries": entries, "rollouts": done, "first_rollout_seconds": round(first_ask, 2),
-            "seconds": round(time.perf_counter() - t0, 2)}
+            state["entries"] += 1
+            state["entry"] = state["entry"] or k + 1
+        if r.success and r.safe and state["first"] is None:
+            state["first"] = k + 1
+
+    t0 = time.perf_counter()
+    res = exp.run(n_rollouts=budget, on_rollout=on_rollout, until=lambda _: state["first"] is not None)
+    return {"cup": cup, "seed": seed, "warm": bool(data), "first_success": state["first"],
+            "first_entry": state["entry"], "entries": state["entries"], "rollouts": len(res.rollouts),
+            "first_rollout_seconds": round(state["first_ask"], 2), "seconds": round(time.perf_counter() - t0, 2)}
 
 
 def main() -> int:

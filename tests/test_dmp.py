@@ -256,7 +256,7 @@ def test_policy_validate_errors_are_config_errors_with_help(bad, words):
     with pytest.raises(ConfigError) as info:
         POLICY.validate(bad)
     err = info.value
-    assert isinstance(err, ValueError)  # the Policy protocol promises ValueError
+    assert isinstance(err, ValueError)  # callers catching ValueError (numpy style) catch it too
     for word in words:
         assert word in err.problem, (word, err.problem)
     assert err.fix, "a ConfigError must say how to fix it"

@@ -3,7 +3,7 @@
 The store comes from one short real ``bp learn --plugin power --rollouts 20``
 run (session fixture).  ``bp gp fit`` must report hyperparameters and
 held-out metrics and save a model that ``GaussianProcess.load`` reads and
-``bp learn --plugin osp --gp`` starts from; ``bp gp plot`` must write a PNG;
+``bp learn --plugin osp --model`` starts from; ``bp gp plot`` must write a PNG;
 too little data and files that are not stores are user errors (exit 2).
 """
 
@@ -83,7 +83,7 @@ def test_the_saved_model_loads_with_every_rollout_and_the_fitted_hyperparameters
     with open_store(power_store) as store:
         rollouts = store.rollouts()
     osp = OneStepPilco()
-    settings = dict(target=osp.target, rim_height=osp.rim_height, late_bounce=osp.late_bounce)
+    settings = dict(target=osp.target, rim_height=osp.rim_height_, late_bounce=osp.late_bounce)
     rollouts = [r for r in rollouts if in_forward_model(r, osp.d2_data, **settings)]  # OSP's model data
     X = np.array([r.parameters for r in rollouts])
     y = np.array([model_target(r, **settings) for r in rollouts])
@@ -123,13 +123,13 @@ def test_gp_fit_human_output(power_store):
 def test_osp_learns_from_the_saved_model(fitted, tmp_path):
     model, _ = fitted
     out = tmp_path / "osp.h5"
-    summary = last_json(bp("learn", "--plugin", "osp", "--gp", model, "--rollouts", "3", "--out", out, "--quiet",
+    summary = last_json(bp("learn", "--plugin", "osp", "--model", model, "--rollouts", "3", "--out", out, "--quiet",
                            "--json"))
     assert summary["rollouts"] == 3 and summary["updates"] == 3 and summary["learner"] == "osp"
     with open_store(out) as store:
         (run,) = store.runs()
         rollouts = store.rollouts()
-    assert run.metadata["extra"]["gp_model"] == str(model) and run.closed
+    assert run.metadata["extra"]["model"] == str(model) and run.closed
     assert len(rollouts) == 3
     assert all(np.all(np.isfinite(r.parameters)) for r in rollouts)
     # the first throw is planned from the model's 20 points, not the paper's initial guess
@@ -143,7 +143,7 @@ def test_learn_refuses_a_file_that_is_not_a_gp_model(power_store, tmp_path):
     text = tmp_path / "model.txt"
     text.write_text("no model here\n")
     for bad in (text, power_store, tmp_path / "missing.h5"):
-        assert_user_error(bp("learn", "--plugin", "osp", "--gp", bad, "--rollouts", "1", "--out", tmp_path / "o.h5",
+        assert_user_error(bp("learn", "--plugin", "osp", "--model", bad, "--rollouts", "1", "--out", tmp_path / "o.h5",
                              "--quiet"), "is not a beerpong GP model file")
     assert not (tmp_path / "o.h5").exists()
 

@@ -76,7 +76,7 @@ def test_power_run_writes_a_store_with_its_metadata(power_run):
     path, summary = power_run
     assert summary["learner"] == "power" and summary["scenario"] == "static" and summary["cup"] == 2.8
     assert summary["rollouts"] == 12 and summary["run"] == "run-0000" and summary["out"] == str(path)
-    assert summary["updates"] == 1  # batches of 10: one told, the cut second batch is not
+    assert summary["updates"] == 2  # batches of 10: the first, then the 2 evaluated rollouts of the cut second
     assert summary["interrupted"] is False and summary["seed"] == 0
     with open_store(path) as store:
         (run,) = store.runs()
@@ -404,7 +404,11 @@ def test_bool_hyperparameter_of_osp_is_parsed():
     (["--plugin", "fd", "--cup", "9"], ["outside the scene's range"]),
     (["--plugin", "fd", "--workers", "0"], ["--workers must be >= 1"]),
     (["--plugin", "fd", "--scenario", "shifting", "--every", "0"], ["every >= 1"]),
-    (["--plugin", "fd", "--gp", "model.h5"], ["--gp is for learners with a GP model"]),
+    (["--plugin", "fd", "--gp", "model.h5"], ["learner 'fd' takes no model file"]),
+    (["--plugin", "fd", "--model", "model.h5"], ["learner 'fd' takes no model file", "drop --model"]),
+    (["--plugin", "fd", "--scenario-set", "every=3"], ["scenario 'static' has no option 'every'"]),
+    (["--plugin", "fd", "--scenario", "shifting", "--scenario-set", "evry=3"], ["did you mean 'every'"]),
+    (["--plugin", "fd", "--set", "n_sample=3"], ["has no hyperparameter 'n_sample'", "did you mean 'n_samples'"]),
 ])
 def test_bad_options_exit_2_with_a_clear_message(args, fragments):
     assert_user_error(bp("learn", *args, "--out", "x.h5", "--quiet"), *fragments)

@@ -39,3 +39,16 @@ def test_every_hook_is_documented():
         if name.startswith("bp_"):
             assert len(getattr(hookspecs, name).__doc__ or "") > 200, name
             assert f"`{name}(" in doc, f"{name} is not described in docs/plugins.md"
+
+
+def test_the_python_api_example_runs(tmp_path, monkeypatch):
+    """The README's Python API block, executed as written (it learns: OSP on the Drake simulator)."""
+    text = (ROOT / "README.md").read_text()
+    (code,) = [c for c in re.findall(r"```python\n(.+?)\n```", text, flags=re.S) if "Experiment" in c]
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    result, learner = scope["result"], scope["learner"]
+    assert len(result.rollouts) == 30 and (tmp_path / "bp-runs" / "api.h5").is_file()
+    assert result.best_params.shape == (15,) and 0.0 <= result.best_reward <= 1.0
+    assert learner.n_updates_ == 20 and len(learner.history_) == 200

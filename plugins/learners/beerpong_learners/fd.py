@@ -20,13 +20,13 @@ Choices the paper leaves open:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
+from beerpong_core.learner import BaseLearner
 from beerpong_core.rollout import Rollout
-
-from .base import BaseLearner
 
 __all__ = ["FiniteDifferenceLearner", "least_squares_gradient"]
 
@@ -38,15 +38,16 @@ def least_squares_gradient(deltas: np.ndarray, rewards: np.ndarray) -> tuple[np.
     return coef[:-1], float(coef[-1])
 
 
+@dataclass(eq=False, repr=False)
 class FiniteDifferenceLearner(BaseLearner):
-    name = "fd"
-    hyperparameters: ClassVar = {"n_samples": int, "sigma0": float, "step_size": float}
+    name: ClassVar[str] = "fd"
 
-    def __init__(self, n_samples: int = 20, sigma0: float = 0.01, step_size: float = 0.05) -> None:
-        self.n_samples = n_samples
-        self.sigma0 = sigma0
-        self.step_size = step_size
-        self._check_positive(n_samples=n_samples, sigma0=sigma0, step_size=step_size)
+    n_samples: int = 20
+    sigma0: float = 0.01
+    step_size: float = 0.05
+
+    def __post_init__(self) -> None:
+        self._check_positive(n_samples=self.n_samples, sigma0=self.sigma0, step_size=self.step_size)
 
     @property
     def batch_size(self) -> int:

@@ -108,7 +108,7 @@ def gp_group() -> None:
 
 @gp_group.command("fit")
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--out", type=click.Path(dir_okay=False), default=None, help="Save the fitted model (HDF5) for bp learn --gp.")
+@click.option("--out", type=click.Path(dir_okay=False), default=None, help="Save the fitted model (HDF5) for bp learn --model.")
 @click.option("--holdout", type=click.FloatRange(0.0, 0.9), default=0.2, show_default=True,
               help="Fraction of rollouts held out to measure the prediction error.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the holdout split and the restarts.")
@@ -122,7 +122,7 @@ def gp_fit(files, out, holdout, seed, restarts, allow_mixed_sim, as_json) -> Non
     Examples:
       bp gp fit datasets/run42.h5
       bp gp fit datasets/run42.h5 more.h5 --holdout 0.3 --out model.h5
-      bp learn --plugin osp --gp model.h5 --cup 3.0 --rollouts 10
+      bp learn --plugin osp --model model.h5 --cup 3.0 --rollouts 10
     """
     import numpy as np
 

@@ -44,8 +44,8 @@ cup ~1, the game not at all.  A second GP models the y of the first contact
 (0 without one) and the objective is multiplied by
 ``P(first_bounce_min < y1 < t - first_bounce_margin)``: the first bounce at
 least ``first_bounce_margin`` (0.3 m) in front of the cup and beyond
-``first_bounce_min`` (1.0 m, where the Drake scene's table begins; 0 drops
-the lower side; ``first_bounce_margin = 0`` the whole factor: the paper's OSP).
+``first_bounce_min`` (by default the table's near edge from the simulator's
+:class:`~beerpong_core.task.Task`, 1.0 m in the Drake scene; 0 drops the lower side; ``first_bounce_margin = 0`` the whole factor: the paper's OSP).
 **The deadline**: the paper ends every episode after 2 s, and a ball that
 has not come down into the cup by then scores nothing.  In this scene the
 throws are lobs whose second bounce falls near 2 s (a known success at 3.6 m
@@ -53,7 +53,7 @@ enters the cup at 2.0 s), so the deadline binds.  A third GP models the time
 the flight after the first bounce comes back down to the table's plane
 (:func:`second_bounce_time`, exact for lobs too; NaN, so not a data point,
 without a first bounce on the table), and the objective is multiplied by
-``P(t2 < deadline)`` (``deadline = 2.0`` s; 0 turns it off).
+``P(t2 < deadline)`` (``deadline``: by default the task's episode length, 2 s; 0 turns it off).
 **Release branches** (``release_window`` = 0.02 s): the ball leaves the
 holder at the first moment the holder decelerates hard enough, and where
 that deceleration only just touches the threshold, a tiny change of the
@@ -133,14 +133,16 @@ runs instead of 9, and in 16 of 40 instead of 9 at four other cups
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import ClassVar, Sequence
 
 import numpy as np
 from scipy.special import log_ndtr
 
+from beerpong_core.learner import BaseLearner
+from beerpong_core.reward import CupGeometry
 from beerpong_core.rollout import Rollout
 
-from .base import BaseLearner
 from .gp import GaussianProcess, single_blas_thread
 from .osp_objective import best_candidate, log_objective_mu_var_and_grad, plan
 
@@ -329,59 +331,55 @@ RELEASE_NOISE_STD = 0.002
 BRANCH_MIN_POINTS = 10
 
 
+@dataclass(eq=False, repr=False)
 class OneStepPilco(BaseLearner):
-    name = "osp"
-    hyperparameters: ClassVar = {
-        "b": float, "kappa": float, "n_starts": int, "start_var": float, "max_distance": float,
-        "noise_min": float, "noise_max": float, "noise_ramp": int, "refit_every": int, "n_restarts": int,
-        "max_replans": int, "log_scale": bool, "length_scale_prior": float, "trust_region": float,
-        "min_step": float, "target": str, "rim_height": float, "first_bounce_margin": float,
-        "n_initial": int, "initial_std": float, "first_bounce_min": float, "late_bounce": str,
-        "deadline": float, "d2_data": str, "max_sd": float, "n_seeds": int, "sqp_max_iter": int,
-        "release_window": float, "branch_models": bool,
-    }
+    """One Step PILCO (see the module docstring); every field is a hyperparameter (``bp learn --set``).
 
-    def __init__(self, b: float = 0.01, kappa: float = 1.0, n_starts: int = 6, start_var: float = 0.035,
-                 max_distance: float = 1.0, noise_min: float = 0.005, noise_max: float = 0.03,
-                 noise_ramp: int = 50, refit_every: int = 5, n_restarts: int = 2, max_replans: int = 3,
-                 log_scale: bool = True, length_scale_prior: float = 2.0, trust_region: float = 0.25,
-                 min_step: float = 0.01, target: str = "rim", rim_height: float = 0.12,
-                 first_bounce_margin: float = 0.3, n_initial: int = 8, initial_std: float = 0.3,
-                 first_bounce_min: float = 1.0, late_bounce: str = "extrapolate",
-                 deadline: float = 2.0, d2_data: str = "table", max_sd: float = 0.2,
-                 n_seeds: int = 3, sqp_max_iter: int = 30, release_window: float = 0.02,
-                 branch_models: bool = True) -> None:
-        self.b = b
-        self.kappa = kappa
-        self.n_starts = n_starts
-        self.start_var = start_var
-        self.max_distance = max_distance
-        self.noise_min = noise_min
-        self.noise_max = noise_max
-        self.noise_ramp = noise_ramp
-        self.refit_every = refit_every
-        self.n_restarts = n_restarts
-        self.max_replans = max_replans
-        self.log_scale = log_scale
-        self.length_scale_prior = length_scale_prior
-        self.trust_region = trust_region
-        self.min_step = min_step
-        self.target = target
-        self.first_bounce_margin = first_bounce_margin
-        self.n_initial = n_initial
-        self.first_bounce_min = first_bounce_min
-        self.initial_std = initial_std
-        self.rim_height = rim_height
-        self.late_bounce = late_bounce
-        self.deadline = deadline
-        self.d2_data = d2_data
-        self.max_sd = max_sd
-        self.n_seeds = n_seeds
-        self.sqp_max_iter = sqp_max_iter
-        self.release_window = release_window
-        self.branch_models = branch_models
+    ``rim_height``, ``first_bounce_min`` and ``deadline`` default to None: read
+    from the simulator's :class:`~beerpong_core.task.Task` in ``setup`` (the cup's
+    height, the table's near edge, the episode length), so OSP works unchanged
+    on another simulator; a number overrides the task (0 turns the constraint off).
+    """
+
+    name: ClassVar[str] = "osp"
+    capabilities: ClassVar[frozenset[str]] = frozenset({"warm_start", "model_file"})
+    batch_size: ClassVar[int] = 1
+
+    b: float = 0.01
+    kappa: float = 1.0
+    n_starts: int = 6
+    start_var: float = 0.035
+    max_distance: float = 1.0
+    noise_min: float = 0.005
+    noise_max: float = 0.03
+    noise_ramp: int = 50
+    refit_every: int = 5
+    n_restarts: int = 2
+    max_replans: int = 3
+    log_scale: bool = True
+    length_scale_prior: float = 2.0
+    trust_region: float = 0.25
+    min_step: float = 0.01
+    target: str = "rim"
+    rim_height: float | None = None
+    first_bounce_margin: float = 0.3
+    n_initial: int = 8
+    initial_std: float = 0.3
+    first_bounce_min: float | None = None
+    late_bounce: str = "extrapolate"
+    deadline: float | None = None
+    d2_data: str = "table"
+    max_sd: float = 0.2
+    n_seeds: int = 3
+    sqp_max_iter: int = 30
+    release_window: float = 0.02
+    branch_models: bool = True
+
+    def __post_init__(self) -> None:
         from beerpong_core.errors import ConfigError
 
+        target, late_bounce, d2_data = self.target, self.late_bounce, self.d2_data
+        max_sd, release_window = self.max_sd, self.release_window
         if target not in ("d2", "rim"):
             raise ConfigError(f"osp: target must be 'd2' or 'rim', got {target!r}", "use --set target=d2 or target=rim")
         if late_bounce not in ("extrapolate", "zero"):
@@ -396,15 +394,41 @@ class OneStepPilco(BaseLearner):
         if not (isinstance(release_window, (int, float)) and math.isfinite(release_window) and release_window >= 0):
             raise ConfigError(f"osp: release_window must be a time in seconds >= 0, got {release_window!r}",
                               "use --set release_window=0.02 (0 turns the release-branch constraint off)")
-        if not (math.isfinite(deadline) and deadline >= 0):
-            raise ConfigError(f"osp: deadline must be a time in seconds >= 0, got {deadline!r}",
-                              "use --set deadline=2.0 (0 turns the deadline constraint off)")
-        self._check_positive(trust_region=trust_region, b=b, n_starts=n_starts, start_var=start_var, max_distance=max_distance,
-                             noise_min=noise_min, noise_max=noise_max, noise_ramp=noise_ramp,
-                             refit_every=refit_every, length_scale_prior=length_scale_prior, n_seeds=n_seeds,
-                             sqp_max_iter=sqp_max_iter)
+        for key, unit in (("deadline", "a time in seconds"), ("rim_height", "a height in metres"),
+                          ("first_bounce_min", "a distance in metres")):
+            value = getattr(self, key)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"osp: {key} must be {unit} >= 0 (or none: from the simulator's task), got {value!r}",
+                                  f"use --set {key}=none, or a number >= 0")
+        self._check_positive(trust_region=self.trust_region, b=self.b, n_starts=self.n_starts,
+                             start_var=self.start_var, max_distance=self.max_distance,
+                             noise_min=self.noise_min, noise_max=self.noise_max, noise_ramp=self.noise_ramp,
+                             refit_every=self.refit_every, length_scale_prior=self.length_scale_prior,
+                             n_seeds=self.n_seeds, sqp_max_iter=self.sqp_max_iter)
 
-    batch_size = 1
+    def _task_value(self, key: str, from_task, fallback: float) -> float:
+        """A hyperparameter's value: as set, else the task's fact, else ``fallback`` (no task, or it does not say)."""
+        value = getattr(self, key)
+        if value is not None:
+            return float(value)
+        task = getattr(self, "task_", None)
+        fact = from_task(task) if task is not None else None
+        return float(fallback if fact is None else fact)
+
+    @property
+    def rim_height_(self) -> float:
+        """The rim plane's height above the cup position (m): ``rim_height``, else the task's cup height."""
+        return self._task_value("rim_height", lambda t: t.rim_height, CupGeometry().height)
+
+    @property
+    def first_bounce_min_(self) -> float:
+        """The first bounce's lower limit (m): ``first_bounce_min``, else the table's near edge (0 without one)."""
+        return self._task_value("first_bounce_min", lambda t: None if t.table_y is None else t.table_y[0], 0.0)
+
+    @property
+    def deadline_(self) -> float:
+        """The second bounce's deadline (s): ``deadline``, else the task's episode length (the paper's 2 s without one)."""
+        return self._task_value("deadline", lambda t: t.episode_length, 2.0)
 
     # ------------------------------------------------------------------ state
     def _setup(self) -> None:
@@ -451,6 +475,9 @@ class OneStepPilco(BaseLearner):
             self._add_rollouts(good)
             self._since_refit = self.refit_every  # refit on the first proposal
 
+    def _start_from_prior(self, cup_position: np.ndarray) -> None:
+        """Nothing: the stored rollouts are model data, and the first plan starts from the throws rated best."""
+
     def load_model(self, path: str) -> None:
         """Start from a GP fitted offline (``bp gp fit --out``): its data and hyperparameters."""
         from beerpong_core.errors import ConfigError
@@ -468,11 +495,11 @@ class OneStepPilco(BaseLearner):
 
     def model_value(self, r: Rollout) -> float:
         """What the forward model learns from ``r`` with this learner's settings (:func:`model_target`)."""
-        return model_target(r, self.target, self.rim_height, self.late_bounce)
+        return model_target(r, self.target, self.rim_height_, self.late_bounce)
 
     def in_model(self, r: Rollout) -> bool:
         """Whether ``r`` is a data point of the forward model with this learner's settings (:func:`in_forward_model`)."""
-        return in_forward_model(r, self.d2_data, self.target, self.rim_height, self.late_bounce)
+        return in_forward_model(r, self.d2_data, self.target, self.rim_height_, self.late_bounce)
 
     def noise_std(self) -> float:
         frac = min(1.0, len(self.y_) / float(self.noise_ramp))
@@ -515,7 +542,7 @@ class OneStepPilco(BaseLearner):
         """The first-contact and second-bounce-time models, on the same schedule as the forward model."""
         if self.first_bounce_margin > 0:
             self.gp1_ = self._fit_aux(self.gp1_, self.y1_, self.noise_std() ** 2, refit)
-        if self.deadline > 0:
+        if self.deadline_ > 0:
             self.gp2_ = self._fit_aux(self.gp2_, self.t2_, T2_NOISE_STD**2, refit)
         if self.release_window > 0:
             self.gp3_ = self._fit_aux(self.gp3_, self.release_, RELEASE_NOISE_STD**2, refit)
@@ -524,14 +551,14 @@ class OneStepPilco(BaseLearner):
         """``(gp, noise_var, low, high)`` of the first-contact constraint at ``target``, or None when off."""
         if self.gp1_ is None or self.first_bounce_margin <= 0:
             return None
-        low = self.first_bounce_min if self.first_bounce_min > 0 else None
+        low = self.first_bounce_min_ if self.first_bounce_min_ > 0 else None
         return self.gp1_, self.noise_std() ** 2, low, target - self.first_bounce_margin
 
     def _deadline_spec(self):
         """``(gp, noise_var, low, high)`` of the deadline constraint, or None when off."""
-        if self.gp2_ is None or self.deadline <= 0:
+        if self.gp2_ is None or self.deadline_ <= 0:
             return None
-        return self.gp2_, T2_NOISE_STD**2, None, self.deadline
+        return self.gp2_, T2_NOISE_STD**2, None, self.deadline_
 
     def _constraint_specs(self, target: float) -> list:
         return [c for c in (self._first_bounce_spec(target), self._deadline_spec()) if c is not None]
@@ -647,8 +674,8 @@ class OneStepPilco(BaseLearner):
         """The row of ``X_`` that :meth:`best_for` returns (there must be data)."""
         miss = np.abs(self.y_ - target)  # (n,)
         ok = self.in_model_.copy()
-        if self.deadline > 0:
-            ok &= self.t2_ <= self.deadline  # NaN (undefined) compares False
+        if self.deadline_ > 0:
+            ok &= self.t2_ <= self.deadline_  # NaN (undefined) compares False
         if self.first_bounce_margin > 0:
             ok &= self.y1_ < target - self.first_bounce_margin
         if ok.any():

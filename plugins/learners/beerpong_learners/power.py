@@ -43,13 +43,13 @@ how many.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
+from beerpong_core.learner import BaseLearner
 from beerpong_core.rollout import Rollout
-
-from .base import BaseLearner
 
 __all__ = ["PowerLearner", "power_update"]
 
@@ -65,24 +65,24 @@ def power_update(theta: np.ndarray, samples: np.ndarray, weights: np.ndarray) ->
     return theta + (weights @ (samples - theta)) / total
 
 
+@dataclass(eq=False, repr=False)
 class PowerLearner(BaseLearner):
-    name = "power"
-    hyperparameters: ClassVar = {"n_samples": int, "std_scale": float, "min_std": float,
-                                 "reuse_fraction": float, "min_reuse": int}
+    name: ClassVar[str] = "power"
 
-    def __init__(self, n_samples: int = 10, std_scale: float = 0.1, min_std: float = 0.01,
-                 reuse_fraction: float = 0.05, min_reuse: int = 1) -> None:
-        self.n_samples = n_samples
-        self.std_scale = std_scale
-        self.min_std = min_std
-        self.reuse_fraction = reuse_fraction
-        self.min_reuse = min_reuse
-        self._check_positive(n_samples=n_samples, std_scale=std_scale, min_std=min_std)
-        if not 0.0 <= reuse_fraction <= 1.0 or min_reuse < 0:
+    n_samples: int = 10
+    std_scale: float = 0.1
+    min_std: float = 0.01
+    reuse_fraction: float = 0.05
+    min_reuse: int = 1
+
+    def __post_init__(self) -> None:
+        self._check_positive(n_samples=self.n_samples, std_scale=self.std_scale, min_std=self.min_std)
+        if not 0.0 <= self.reuse_fraction <= 1.0 or self.min_reuse < 0:
             from beerpong_core.errors import ConfigError
 
             raise ConfigError(f"power: reuse_fraction must be in [0, 1] and min_reuse >= 0, got "
-                              f"{reuse_fraction!r}, {min_reuse!r}")
+                              f"{self.reuse_fraction!r}, {self.min_reuse!r}",
+                              "use --set reuse_fraction=0.05 --set min_reuse=1")
 
     @property
     def batch_size(self) -> int:

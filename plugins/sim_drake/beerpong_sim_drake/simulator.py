@@ -36,6 +36,7 @@ from beerpong_core.dmp import DMPConfig, DMPPolicy, paper_initial_parameters
 from beerpong_core.errors import ConfigError
 from beerpong_core.reward import CupGeometry, is_success, paper_reward
 from beerpong_core.rollout import Rollout
+from beerpong_core.task import Task, dmp_parameter_names
 
 from .arm_phase import ACTIVE, ArmPhase
 from .ball_phase import BallPhase
@@ -95,6 +96,17 @@ class DrakeWamSimulator:
     def initial_parameters(self, rng: np.random.Generator) -> np.ndarray:
         """The paper's initialisation; this model uses the paper's joint convention as is."""
         return paper_initial_parameters(rng, self._config.dmp_n_basis)
+
+    def task(self) -> Task:
+        """The scene's facts for learners (:class:`beerpong_core.task.Task`), read from this configuration."""
+        c = self._config
+        half = 0.5 * float(c.table_size[1])
+        return Task(n_params=self.n_params,
+                    parameter_names=dmp_parameter_names(self.policy.joint_names, c.dmp_n_basis),
+                    bounds=self.parameter_bounds(), cup_range=self.cup_range, default_cup=self.default_cup,
+                    cup=self.cup, ball_radius=c.ball_radius,
+                    table_y=(c.table_center_y - half, c.table_center_y + half), table_height=c.table_top,
+                    episode_length=c.episode_duration)
 
     def parameter_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Goals within the joint limits (less the margin), weights within +-2 rad."""
