@@ -100,13 +100,13 @@ elif step == "flush":  # the append's rows flushed, n_complete not yet written (
 elif step == "counter":  # n_complete written, not yet flushed
     h5py.Dataset.flush = killing(h5py.Dataset.flush)
 elif step == "group":  # run creation: the run's group and datasets made, not yet flushed nor SWMR
-    original = store._create_run_group
+    original = store.writer._create_run_group  # looked up there by RolloutStore.create_run
     def make_then_die(*args, **kwargs):
         group = original(*args, **kwargs)
         os.kill(os.getpid(), signal.SIGKILL)
-    store._create_run_group = make_then_die
+    store.writer._create_run_group = make_then_die
 elif step == "publish":  # a new store complete and in SWMR mode, not yet given its name
-    store._publish = killing(store._publish)
+    store.writer._publish = killing(store.writer._publish)
 from beerpong_core.rollout import Rollout
 import numpy as np
 with store.RolloutStore.create_run(path, learner="x", learner_params={{}}, scenario="s", scenario_config={{}},

@@ -1,0 +1,462 @@
+"""Writing runs: :class:`RolloutStore` (the entry points) and :class:`RunWriter` (appends one run's rollouts).
+
+:meth:`RolloutStore.create_run` builds a new store under a temporary name and
+publishes it once complete and in SWMR mode (``_publish``), or adds a run to
+an existing store (recovering it first if a killed writer left it); either way
+the run's group and every dataset are created (``_create_run_group``) before
+the first rollout.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+import operator
+import os
+import socket
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Mapping
+
+import h5py
+import numpy as np
+
+from .. import __version__
+from ..errors import StoreError
+from ..rollout import N_PARAMS, Rollout
+from . import faults
+from .faults import _disk_error
+from .files import (
+    _check_store,
+    _existing_file,
+    _open_for_append,
+    _open_for_read,
+    _opens_plainly,
+    _remove_stale_creating_files,
+    _require_complete,
+    _require_hdf5,
+    _require_room,
+)
+from .layout import (
+    BODY_NAMES,
+    FORMAT,
+    SCHEMA_VERSION,
+    STATUS_NAMES,
+    _BODY_CODE,
+    _CHUNK_ROWS,
+    _CLOSED,
+    _CLOSED_NORMALLY,
+    _COLUMNS,
+    _ENDED_BY_ERROR,
+    _ERROR,
+    _LIBVER,
+    _N_COMPLETE,
+    _P,
+    _STATUS_CODE,
+    _TABLE_ROWS,
+    _attr_str,
+    _run_id,
+    _run_index,
+    _to_json,
+    config_hash,
+)
+from .lock import _WriterLock
+from .reader import StoreReader, open_store
+from .recovery import repair
+
+
+def _validate_name(value: Any, what: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise StoreError(f"{what} must be a non-empty string, got {value!r}", f"pass the registered {what} name")
+    return value
+
+
+class RunWriter:
+    """Appends rollouts to one run of a store; made by :meth:`RolloutStore.create_run`.
+
+    A context manager: leaving the ``with`` block marks the run closed and
+    closes the file.  Every :meth:`append` is durable against the writer
+    process being killed once it returns.
+    """
+
+    def __init__(self, file: h5py.File, group: h5py.Group, lock: _WriterLock, path: Path, n_params: int) -> None:
+        self._file: h5py.File | None = file
+        self._group = group
+        self._lock = lock
+        self.path = path
+        self.run_id: str = group.name.rsplit("/", 1)[-1]
+        self.n_params = n_params
+        self.recovered = False  # the file was left by a killed writer and recovered before this run (create_run)
+        self._failed: StoreError | None = None  # a write failed (a full disk): nothing more is written
+        self._ds: dict[str, h5py.Dataset] = {c.name: group[c.name] for c in _COLUMNS}
+        self._n_complete: h5py.Dataset = group[_N_COMPLETE]  # (1,) int64
+        self._closed: h5py.Dataset = group[_CLOSED]  # (1,) uint8
+        # Rows in use of each table; the datasets may be longer after a failed append.
+        self._rows = {"rollout": 0, "bounce": 0, "trajectory": 0, "flags": 0}
+
+    @property
+    def n_rollouts(self) -> int:
+        """Rollouts appended (and flushed) so far."""
+        return self._rows["rollout"]
+
+    def append(self, rollout: Rollout, *, iteration: int, sample: int) -> None:
+        """Append one rollout (of learner update ``iteration``, index ``sample`` in its batch) and flush it."""
+        if self._file is None:
+            raise StoreError(
+                f"run {self.run_id} of {self.path} is closed", "start a new run with RolloutStore.create_run"
+            )
+        if not isinstance(rollout, Rollout):
+            raise TypeError(f"expected a Rollout, got {type(rollout).__name__}")
+        if rollout.parameters.shape != (self.n_params,):
+            raise StoreError(
+                f"the rollout has {rollout.parameters.size} parameters but run {self.run_id} of {self.path} "
+                f"stores {self.n_params}",
+                "store rollouts of one policy per run: create a new run with n_params="
+                f"{rollout.parameters.size} for this policy",
+            )
+        self._refuse_impossible(rollout)
+        # Encode everything before the first write, so a bad rollout writes nothing.
+        status = _STATUS_CODE[rollout.status]
+        bodies = np.array([_BODY_CODE[b.body] for b in rollout.bounces], dtype=np.uint8)  # (n_bounces,)
+        bounce_times = np.array([b.time for b in rollout.bounces], dtype=np.float64)  # (n_bounces,)
+        bounce_pos = np.array([b.position for b in rollout.bounces], dtype=np.float64).reshape(-1, 3)  # (n_bounces, 3)
+        flags = np.frombuffer(json.dumps(list(rollout.flags), ensure_ascii=True).encode("ascii"), dtype=np.uint8)
+        traj = rollout.ball_trajectory  # (k, 4) float32 or None
+        rows = dict(self._rows)
+        i = rows["rollout"]
+        values: dict[str, Any] = {
+            "parameters": rollout.parameters,
+            "cup_position": rollout.cup_position,
+            "reward": rollout.reward,
+            "delta": rollout.delta,
+            "dist2_bottom": rollout.dist2_bottom,
+            "dist2_mid": rollout.dist2_mid,
+            "dist2_top": rollout.dist2_top,
+            "d2": rollout.d2,
+            "n_bounces": rollout.n_bounces,
+            "bounce_start": rows["bounce"],
+            "success": rollout.success,
+            "status": status,
+            "release_time": rollout.release_time,
+            "release_position": rollout.release_position,
+            "release_velocity": rollout.release_velocity,
+            "final_position": rollout.final_position,
+            "end_time": rollout.end_time,
+            "peak_torque_ratio": rollout.peak_torque_ratio,
+            "saturated_time": rollout.saturated_time,
+            "flags_start": rows["flags"],
+            "flags_len": flags.size,
+            "iteration": operator.index(iteration),
+            "sample": operator.index(sample),
+            "traj_start": -1 if traj is None else rows["trajectory"],
+            "traj_len": 0 if traj is None else traj.shape[0],
+        }
+        if self._failed is not None:
+            raise self._failed
+        try:
+            for name, value in values.items():
+                ds = self._ds[name]
+                ds.resize(i + 1, axis=0)
+                ds[i] = value
+            self._write_flat("bounces_time", rows["bounce"], bounce_times)
+            self._write_flat("bounces_position", rows["bounce"], bounce_pos)
+            self._write_flat("bounces_body", rows["bounce"], bodies)
+            self._write_flat("flags_json", rows["flags"], flags)
+            if traj is not None:
+                self._write_flat("trajectory", rows["trajectory"], traj)
+            self._file.flush()  # all rows on disk before the counter says they exist
+            self._n_complete[0] = i + 1
+            self._n_complete.flush()
+        except (OSError, RuntimeError) as exc:
+            self._failed = self._write_failure(exc, i)
+            raise self._failed from None
+        self._rows = {
+            "rollout": i + 1,
+            "bounce": rows["bounce"] + len(bodies),
+            "trajectory": rows["trajectory"] + (0 if traj is None else traj.shape[0]),
+            "flags": rows["flags"] + flags.size,
+        }
+
+    def _write_failure(self, exc: BaseException, row: int) -> StoreError:
+        """The one-line error for a write that failed; the file is written no more from here on."""
+        return _disk_error(exc, f"rollout {row + 1} could not be written to {self.path}; the {row} rollouts before "
+                                "it are stored and readable", "then run again: a new run is added to the file")
+
+    def _refuse_impossible(self, rollout: Rollout) -> None:
+        """StoreError for a rollout no correct simulator returns: the run stops there, the rows before it kept.
+
+        A reward outside [0, 1] or not finite, a cup position that is not
+        finite, or parameters that are not finite although the status says
+        ``ok``: a bug in the simulator plugin, named in the message.  The run
+        stops rather than storing data that a learner or a later warm start
+        would take for real.
+        """
+        problems = []
+        if not (math.isfinite(rollout.reward) and 0.0 <= rollout.reward <= 1.0):
+            problems.append(f"reward {rollout.reward!r} (the paper's reward lies in [0, 1])")
+        if not np.all(np.isfinite(rollout.cup_position)):
+            problems.append(f"cup position {rollout.cup_position.tolist()}")
+        if rollout.status == "ok" and not np.all(np.isfinite(rollout.parameters)):
+            problems.append("non-finite parameters with status 'ok'")
+        if problems:
+            plugin = _attr_str(self._group.attrs.get("simulator", "?"))
+            raise StoreError(
+                f"simulator plugin {plugin!r} returned an impossible rollout ({'; '.join(problems)}); it was not "
+                f"stored and the run stops here, its {self.n_rollouts} earlier rollouts kept",
+                f"this is a bug in the {plugin!r} simulator plugin: report it to its authors",
+            )
+
+    def _write_flat(self, name: str, start: int, data: np.ndarray) -> None:
+        """Write ``data`` at rows ``start ..`` of flat table ``name``, growing it as needed."""
+        ds = self._ds[name]
+        end = start + data.shape[0]
+        if ds.shape[0] < end:
+            ds.resize(end, axis=0)
+        if data.shape[0]:
+            ds[start:end] = data
+
+    def close(self, error: str | None = None) -> None:
+        """Mark the run closed (or ended by ``error``), close the file and release the writer lock (idempotent)."""
+        if self._file is None:
+            return
+        if self._failed is not None:  # the disk refused a write: any further flush would fail (and HDF5 may crash)
+            self._abandon()
+            return
+        try:
+            if error is not None and _ERROR in self._group:
+                message = np.frombuffer(error.encode("utf-8")[:10_000], dtype=np.uint8)
+                ds = self._group[_ERROR]
+                ds.resize(message.size, axis=0)
+                ds[:] = message
+                self._file.flush()
+            self._closed[0] = _CLOSED_NORMALLY if error is None else _ENDED_BY_ERROR
+            self._file.flush()
+            self._file.close()
+        finally:
+            self._file = None
+            self._lock.release()
+
+    def _abandon(self) -> None:
+        """Let go of the file without flushing it again (its last complete state is on disk) and of the lock.
+
+        HDF5 cannot close a file whose writes fail: every close, and every
+        deallocation of its dataset handles, retries the write and fails
+        (measured: tracebacks from h5py's finalisers, then a segmentation
+        fault at exit).  So the handles are kept alive (``faults._ABANDONED``) and a
+        process that must end cleanly ends with :func:`exit_after_write_failure`.
+        """
+        faults._ABANDONED.append((self._file, self._ds, self._group, self._n_complete, self._closed))
+        self._file = None
+        self._lock.release()
+
+    def __enter__(self) -> "RunWriter":
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc is None or isinstance(exc, (KeyboardInterrupt, GeneratorExit)):
+            self.close()
+            return
+        try:
+            self.close(error=f"{type(exc).__name__}: {exc}".strip())  # releases the lock whatever happens
+        except Exception:  # the file itself failed (a full disk): the error being raised is the one to see
+            pass
+
+    def __repr__(self) -> str:
+        state = "closed" if self._file is None else "open"
+        return f"<RunWriter {self.path}:{self.run_id} {self.n_rollouts} rollouts, {state}>"
+
+
+def _create_run_group(f: h5py.File, attrs: Mapping[str, Any], n_params: int) -> h5py.Group:
+    """Create the next ``/runs/run-NNNN`` group with its attributes and every dataset."""
+    runs = f.require_group("runs")
+    used = [i for i in (_run_index(name) for name in runs) if i is not None]
+    group = runs.create_group(_run_id(max(used, default=-1) + 1))
+    for key, value in attrs.items():
+        group.attrs[key] = value
+    for col in _COLUMNS:
+        tail = tuple(n_params if t == _P else t for t in col.tail)
+        extra: dict[str, Any] = {}
+        if col.table == "trajectory":
+            extra = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+        ds = group.create_dataset(
+            col.name, shape=(0, *tail), maxshape=(None, *tail), chunks=(_CHUNK_ROWS[col.table], *tail),
+            dtype=col.dtype, **extra,
+        )
+        ds.attrs["units"] = col.units
+        ds.attrs["description"] = col.description
+        ds.attrs["rows"] = _TABLE_ROWS[col.table]
+        if col.name == "status":
+            ds.attrs["codes"] = json.dumps(list(STATUS_NAMES))
+        elif col.name == "bounces_body":
+            ds.attrs["codes"] = json.dumps(list(BODY_NAMES))
+    # The counters last: a run group is complete once n_complete exists.
+    error = group.create_dataset(_ERROR, shape=(0,), maxshape=(None,), chunks=(256,), dtype="u1")
+    error.attrs["units"] = "UTF-8 bytes"
+    error.attrs["description"] = "the message of the error that ended the run (closed = 2); empty otherwise"
+    closed = group.create_dataset(_CLOSED, shape=(1,), maxshape=(1,), chunks=(1,), dtype="u1")
+    closed.attrs["units"] = "code"
+    closed.attrs["description"] = ("1 once the writer closed the run normally; 2 if an error ended it (message in "
+                                   "'error'); 0 while written or after a crash")
+    done = group.create_dataset(_N_COMPLETE, shape=(1,), maxshape=(1,), chunks=(1,), dtype="i8")
+    done.attrs["units"] = "count"
+    done.attrs["description"] = "rows of the per-rollout datasets that are complete; read only these"
+    return group
+
+
+def _publish(tmp: Path, path: Path) -> None:
+    """Give the finished file ``tmp`` its name ``path`` without replacing a file that appeared meanwhile."""
+    raced = StoreError(f"{path} was created by another process meanwhile", "retry; the run will be added to it")
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise raced from None
+    except OSError:  # no hard links on this file system
+        if path.exists():
+            raise raced from None
+        os.rename(tmp, path)
+        return
+    tmp.unlink()
+
+
+class RolloutStore:
+    """Entry points of the store: :meth:`create_run`, :meth:`open` and :meth:`repair`."""
+
+    @staticmethod
+    def create_run(
+        path: str | os.PathLike[str],
+        *,
+        learner: str,
+        learner_params: Mapping[str, Any],
+        scenario: str,
+        scenario_config: Mapping[str, Any],
+        simulator: str,
+        simulator_config: Mapping[str, Any],
+        seed: int | None,
+        extra: Mapping[str, Any] | None = None,
+        n_params: int = N_PARAMS,
+        wait: float = 5.0,
+    ) -> RunWriter:
+        """Start a new run in the store at ``path`` (created if missing) and return its writer.
+
+        An existing store gets an additional run; nothing is overwritten.  An
+        existing file that is not a beerpong store is a :class:`StoreError`.
+        ``n_params`` is the length of every rollout's parameter vector in this
+        run.  ``wait`` (s) is how long to wait for readers holding the file
+        open to close it before giving up.  Only one writer may write a file at
+        a time.
+        """
+        p = Path(path)
+        if operator.index(n_params) < 1:
+            raise StoreError(f"n_params must be at least 1, got {n_params}", "pass the policy's parameter count")
+        attrs: dict[str, Any] = {
+            "schema_version": SCHEMA_VERSION,
+            "beerpong_version": __version__,
+            "learner": _validate_name(learner, "learner"),
+            "learner_params": _to_json(learner_params, "learner_params"),
+            "scenario": _validate_name(scenario, "scenario"),
+            "scenario_config": _to_json(scenario_config, "scenario_config"),
+            "simulator": _validate_name(simulator, "simulator"),
+            "simulator_config": _to_json(simulator_config, "simulator_config"),
+            "simulator_config_hash": config_hash(simulator_config),
+            "start_time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds"),
+            "host": socket.gethostname(),
+            "writer_pid": os.getpid(),
+            "n_params": int(n_params),
+            "extra": _to_json({} if extra is None else extra, "extra"),
+        }
+        if seed is not None:
+            try:
+                attrs["seed"] = np.int64(operator.index(seed))
+            except (TypeError, OverflowError):
+                raise StoreError(
+                    f"seed must be an integer in the int64 range, got {seed!r}", "pass a smaller integer seed"
+                ) from None
+
+        lock = _WriterLock(p)
+        created: Path | None = None  # the temporary file of a new store
+        recovered = False
+        _require_room(p)
+        _remove_stale_creating_files(p)
+        if p.exists():
+            _existing_file(p)
+            _require_hdf5(p)
+            _require_complete(p)
+            # A file a killed writer left (its consistency flags still set) is recovered here, as
+            # `bp store repair` would: the writer lock is the kernel's, so a free lock means nobody writes it.
+            if not _opens_plainly(p) and not _WriterLock.held_elsewhere(p):
+                recovered = repair(p)  # its StoreError (e.g. the disk still full) says what to do
+            # Probe read-only first (before taking the lock, which the probe would
+            # mistake for a live writer), so a foreign file is never opened for writing.
+            with _open_for_read(p, wait) as probe:
+                _check_store(probe, p)
+            lock.acquire()
+            try:
+                f = _open_for_append(p, wait)
+                _check_store(f, p)
+            except BaseException:
+                lock.release()
+                raise
+        else:
+            if not p.parent.is_dir():
+                raise StoreError(f"the directory {p.parent} does not exist", f"create it first (mkdir -p {p.parent})")
+            # A new file is built under a temporary name and appears at ``path`` only
+            # once it is complete and in SWMR mode: a writer killed before that
+            # leaves no half-made store (measured: such a file is unreadable).
+            tmp = p.with_name(f".{p.name}.creating-{os.getpid()}")
+            try:
+                fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+            except OSError as exc:
+                raise StoreError(f"cannot create {tmp}: {exc.strerror}", "check the directory's permissions") from None
+            lock.acquire(fd)
+            try:
+                f = h5py.File(tmp, "w", libver=_LIBVER)
+                f.attrs["format"] = FORMAT
+                f.attrs["schema_version"] = SCHEMA_VERSION
+                f.attrs["description"] = "beerpong rollout store; layout: docs/store-format.md of beerpong-core"
+            except (OSError, RuntimeError) as exc:
+                lock.release()
+                tmp.unlink(missing_ok=True)
+                raise _disk_error(exc, f"a new store could not be created at {p}; nothing was written",
+                                  "then run again") from None
+            except BaseException:
+                lock.release()
+                tmp.unlink(missing_ok=True)
+                raise
+            created = tmp
+        try:
+            group = _create_run_group(f, attrs, int(n_params))
+            f.flush()
+            f.swmr_mode = True  # from here on, a kill leaves a file readers can open
+            if created is not None:
+                _publish(created, p)
+        except (OSError, RuntimeError) as exc:  # the disk refused a write: HDF5 can no longer close the file
+            faults._ABANDONED.append(f)
+            lock.release()
+            if created is not None:
+                created.unlink(missing_ok=True)
+                raise _disk_error(exc, f"a new store could not be created at {p}; nothing was written",
+                                  "then run again") from None
+            raise _disk_error(exc, f"a new run could not be added to {p}; its earlier runs are intact",
+                              "then run again: the file is recovered then") from None
+        except BaseException:
+            f.close()
+            lock.release()
+            if created is not None:
+                created.unlink(missing_ok=True)
+            raise
+        writer = RunWriter(f, group, lock, p, int(n_params))
+        writer.recovered = recovered
+        return writer
+
+    @staticmethod
+    def open(path: str | os.PathLike[str], *, wait: float = 5.0) -> "StoreReader":
+        """Same as :func:`open_store`."""
+        return open_store(path, wait=wait)
+
+    @staticmethod
+    def repair(path: str | os.PathLike[str]) -> bool:
+        """Same as :func:`repair`."""
+        return repair(path)
