@@ -514,6 +514,12 @@ def store_repair(path: str) -> None:
     click.echo("repaired" if repair(path) else "nothing to repair")
 
 
+# ------------------------------------------------------------------------------ bench
+from .bench.cli import bench_group  # noqa: E402  (click only: the bench machinery loads inside its commands)
+
+cli.add_command(bench_group)
+
+
 # ------------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``bp`` script.

@@ -5,8 +5,10 @@ Usage::
     python benchmarks/bench_warm_start.py --data datasets/run42.h5 --cups 2.15 2.5 2.9 3.25 3.55 \\
         --seeds 2 --budget 40 --out benchmarks/results/warm_start.json
 
-For each (cup, seed): OSP warm-started with every rollout of ``--data`` and
-OSP cold, both from the paper's initialisation with that seed, stopped at
+For each (cup, seed): the learner (``--learner``, OSP by default) warm-started
+with every rollout of ``--data`` and cold, both from the paper's initialisation
+with that seed (FD and PoWER warm-start from one stored throw:
+``beerpong_core.learner.nearest_stored_throw``), stopped at
 the first success or after ``--budget`` rollouts (``--jobs`` runs at a
 time, each in its own process).  Also reported: the first throw into the
 cup's opening (``metrics.entered_cup``; the ball may bounce out again) and
@@ -25,11 +27,11 @@ import numpy as np
 from report import machine, save
 
 
-def run(cup: float, seed: int, budget: int, data: str | None, settings: dict) -> dict:
+def run(cup: float, seed: int, budget: int, data: str | None, settings: dict, learner: str = "osp") -> dict:
     from beerpong_core.experiment import Experiment
     from metrics import entered_cup
 
-    exp = Experiment(learner="osp", cup=cup, seed=seed, learner_settings=settings,
+    exp = Experiment(learner=learner, cup=cup, seed=seed, learner_settings=settings,
                      warm_start=(data,) if data else ()).build()
     state = {"first": None, "entry": None, "entries": 0, "first_ask": None}
 
@@ -59,12 +61,13 @@ def main() -> int:
     ap.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                     help="an OSP hyperparameter for every run, as `bp learn --set` takes it (e.g. --set kappa=2.0)")
     ap.add_argument("--no-cold", action="store_true", help="only the warm-started runs")
+    ap.add_argument("--learner", default="osp", help="a registered learner that declares the warm_start capability")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    from beerpong_core.experiment import Experiment
     from beerpong_core.learning import parse_settings
-    from beerpong_learners.osp import OneStepPilco
 
-    settings = parse_settings(args.settings, OneStepPilco.hyperparameters, "osp")
+    settings = parse_settings(args.settings, Experiment.learner_class(args.learner).hyperparameters, args.learner)
     from beerpong_core.store import open_store
 
     with open_store(args.data) as store:
@@ -73,7 +76,7 @@ def main() -> int:
     jobs = [(cup, seed, data) for cup in args.cups for seed in range(args.seeds) for data in kinds]
     rows = []
     with cf.ProcessPoolExecutor(args.jobs) as pool:
-        futures = [pool.submit(run, cup, seed, args.budget, data, settings) for cup, seed, data in jobs]
+        futures = [pool.submit(run, cup, seed, args.budget, data, settings, args.learner) for cup, seed, data in jobs]
         for fut in cf.as_completed(futures):
             row = fut.result()
             rows.append(row)

@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from beerpong_core.reward import CupGeometry
+
 __all__ = ["SurfaceConfig", "DrakeSimConfig"]
 
 
@@ -88,9 +90,10 @@ class DrakeSimConfig:
     table_center_y: float = 2.5  # m, table spans y in [1.0, 4.0] (see docs/scene.md: 2.8 left the 2.0 m cup unreachable)
     table_size: tuple[float, float] = (3.0, 3.0)  # m, x by y
     table_thickness: float = 0.05  # m
-    cup_bottom_radius: float = 0.030  # m, inner radius at the bottom
-    cup_top_radius: float = 0.0475  # m, inner radius at the rim (9.5 cm across)
-    cup_height: float = 0.12  # m
+    # the cup's inner shape: beerpong_core.reward.CupGeometry's (one source for the scene and the reward)
+    cup_bottom_radius: float = CupGeometry.bottom_radius  # m, inner radius at the bottom (0.030)
+    cup_top_radius: float = CupGeometry.top_radius  # m, inner radius at the rim (0.0475: 9.5 cm across)
+    cup_height: float = CupGeometry.height  # m (0.12)
     cup_wall_thickness: float = 0.003  # m
     cup_bottom_thickness: float = 0.004  # m
     cup_segments: int = 16  # the cone wall is this many flat panels

@@ -1,0 +1,144 @@
+"""``bp bench``: the paper's protocol on a real dask LocalCluster, the real Drake simulator and a real store.
+
+What is checked: the quick miniature writes every output (store, summary,
+figures, report); the rollouts are identical, compared with ``==``, with 1
+and 2 workers and after a bench killed with SIGKILL and resumed; the
+summary of the resumed bench equals the uninterrupted one's; ``bp bench
+report`` rebuilds it from the store alone; mistakes are clean errors.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from beerpong_core.store import open_store
+
+pytestmark = [pytest.mark.drake, pytest.mark.slow]
+
+SMALL = ["--learners", "fd,osp", "--trials", "2", "--budget-updates", "fd=1", "--budget-updates", "osp=6", "--seed", "3"]
+
+
+def bp(*args, timeout=600, env=None):
+    return subprocess.run([sys.executable, "-m", "beerpong_core.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def trials_of(store_path: Path) -> dict[str, list]:
+    """trial key -> its rollouts, from a bench store."""
+    out = {}
+    with open_store(store_path) as store:
+        for run in store.runs():
+            bench = run.metadata["extra"]["bench"]["trial"]
+            if run.closed:
+                out[f"{bench['kind']}/{bench['learner']}/{bench['index']}"] = store.rollouts(run=run.run_id)
+    return out
+
+
+def comparable(summary: dict) -> dict:
+    """A summary without what depends on when and where it ran."""
+    return {k: v for k, v in summary.items() if k not in ("environment", "timing")}
+
+
+def test_quick_static_bench_writes_store_summary_figures_and_report(tmp_path, subprocess_env):
+    out = tmp_path / "quick"
+    t0 = time.perf_counter()
+    result = bp("bench", "static", "--quick", "--workers", "2", "--out", out, "--json", env=subprocess_env)
+    wall = time.perf_counter() - t0
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)  # stdout is one JSON document; progress went to stderr
+    assert "[6/6]" in result.stderr and "ETA" in result.stderr
+    assert set(summary["learners"]) == {"fd", "power", "osp"} and summary["stored_trials"] == 6
+    for name, n in (("fd", 40), ("power", 40), ("osp", 12)):
+        s = summary["learners"][name]
+        assert s["trials_done"] == 2 and s["rollouts"] == n and len(s["success_fraction"]) == n
+        assert all(0.0 <= x <= 1.0 for x in s["reward_mean"])
+        assert [t["cup"] for t in s["trials"]] == [t["cup"] for t in summary["learners"]["fd"]["trials"]]
+    assert json.loads((out / "summary.json").read_text())["learners"] == summary["learners"]
+    for png in ("fig5_reward.png", "fig5_success.png", "fig5_first_success.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / png).stat().st_size > 10_000
+        assert f"({png})" in (out / "report.md").read_text()
+    with open_store(out / "rollouts.h5") as store:
+        runs = store.runs()
+    assert len(runs) == 6 and all(r.closed for r in runs)
+    assert {r.metadata["learner"] for r in runs} == {"fd", "power", "osp"}
+    assert wall < 180, f"--quick took {wall:.0f} s; it must stay within 3 minutes"
+
+
+def test_same_rollouts_with_one_or_two_workers_and_after_a_kill_and_resume(tmp_path, subprocess_env):
+    one, two, killed = tmp_path / "one", tmp_path / "two", tmp_path / "killed"
+    a = bp("bench", "static", *SMALL, "--workers", "1", "--out", one, "--json", env=subprocess_env)
+    assert a.returncode == 0, a.stderr
+    b = bp("bench", "static", *SMALL, "--workers", "2", "--out", two, "--json", env=subprocess_env)
+    assert b.returncode == 0, b.stderr
+    ra, rb = trials_of(one / "rollouts.h5"), trials_of(two / "rollouts.h5")
+    assert set(ra) == {"static/fd/0", "static/fd/1", "static/osp/0", "static/osp/1"}
+    assert ra == rb  # Rollout ==: every field, bit for bit
+    assert comparable(json.loads(a.stdout)) == comparable(json.loads(b.stdout))
+
+    # a bench killed (SIGKILL, driver and workers) once a trial is stored, then resumed
+    proc = subprocess.Popen([sys.executable, "-m", "beerpong_core.cli", "bench", "static", *SMALL, "--workers", "1",
+                             "--out", str(killed)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True, env=subprocess_env)
+    deadline = time.time() + 300
+    try:
+        while time.time() < deadline:
+            if (killed / "rollouts.h5").exists() and len(trials_of(killed / "rollouts.h5")) >= 1:
+                break
+            if proc.poll() is not None:
+                pytest.fail(f"the bench ended before it could be killed: {proc.stderr.read().decode()}")
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    stored = trials_of(killed / "rollouts.h5")
+    assert 1 <= len(stored) < 4
+    refused = bp("bench", "static", *SMALL, "--out", killed, env=subprocess_env)
+    assert refused.returncode == 2 and "holds a bench already" in refused.stderr and "--resume" in refused.stderr
+    c = bp("bench", "static", *SMALL, "--workers", "2", "--out", killed, "--resume", "--json", env=subprocess_env)
+    assert c.returncode == 0, c.stderr
+    assert f"{len(stored)} of 4 trials already stored" in c.stderr
+    assert trials_of(killed / "rollouts.h5") == ra
+    assert comparable(json.loads(c.stdout)) == comparable(json.loads(a.stdout))
+    assert json.loads(c.stdout)["timing"]["resumed"] is True
+
+    # the report rebuilt from the store alone: the same summary
+    (one / "summary.json").unlink()
+    (one / "fig5_reward.png").unlink()
+    r = bp("bench", "report", one, "--json", env=subprocess_env)
+    assert r.returncode == 0, r.stderr
+    assert comparable(json.loads(r.stdout)) == comparable(json.loads(a.stdout))
+    assert (one / "fig5_reward.png").is_file() and (one / "summary.json").is_file()
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["static", "--learners", "fd,nope"], "no learner named 'nope'"),
+    (["static", "--set", "kappa=2"], "does not start with one of the bench's learners"),
+    (["static", "--learners", "osp", "--set", "osp.kapa=2"], "did you mean 'kappa'"),
+    (["static", "--learners", "osp", "--budget-updates", "fd=3"], "not among --learners"),
+    (["static", "--trials", "0"], "--trials must be >= 1"),
+    (["static", "--resume"], "--resume needs --out"),
+    (["shifting", "--warm-start", "missing.h5"], "does not exist"),
+    (["report", "."], "holds no bench"),
+])
+def test_bench_mistakes_are_clean_errors(args, fragment, tmp_path, subprocess_env):
+    result = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "bench", *args], capture_output=True,
+                            text=True, cwd=tmp_path, env=subprocess_env, timeout=120)
+    assert result.returncode == 2, (result.returncode, result.stderr)
+    assert fragment in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_resume_with_another_protocol_is_refused(tmp_path, subprocess_env):
+    out = tmp_path / "b"
+    out.mkdir()
+    (out / "bench.json").write_text(json.dumps({"kind": "static", "learners": ["fd"], "trials": 7, "cups": None,
+                                                "cup_range": [2.0, 3.7], "seed": 0, "budget_updates": {}}))
+    result = bp("bench", "static", "--learners", "fd", "--trials", "2", "--out", out, "--resume", env=subprocess_env)
+    assert result.returncode == 2 and "holds another bench" in result.stderr, result.stderr
