@@ -162,7 +162,7 @@ def _plugin_details(kind: str, entry) -> dict[str, Any]:
         hyper = {k: {"type": type_name(t), "default": defaults.get(k)} for k, t in dict(getattr(obj, "hyperparameters", {})).items()}
         batch = getattr(obj, "batch_size", 1)
         return {"hyperparameters": hyper, "capabilities": sorted(getattr(obj, "capabilities", ()) or ()),
-                "batch_size": batch if isinstance(batch, int) else "depends on n_samples"}
+                "batch_size": batch if isinstance(batch, int) else "set by its hyperparameters"}
     if kind == "scenarios":
         from .experiment import scenario_options_of
 

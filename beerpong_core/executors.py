@@ -1,32 +1,30 @@
 """Executors evaluate a batch of parameter vectors with a simulator, in order.
 
 * :class:`SerialExecutor`: in this process (the default).
-* :class:`ProcessExecutor`: in N local worker processes; each builds its own
+* :class:`DaskExecutor`: on dask.distributed, N local worker processes (a
+  ``LocalCluster``) or an existing cluster; each worker builds its own
   simulator once (Drake systems cannot be pickled) from a
   :class:`SimulatorSpec` and reuses it.  Results come back in the order asked,
   and are identical to the serial ones because the simulator is
   deterministic.
 
-A dask.distributed executor only has to provide the same ``map`` method
-(``map(params (n, P), cups (n, 3), record_trajectory, stop) -> list[Rollout]``);
-no learner knows which executor runs its samples.  ``stop`` is a callable
+An executor provides ``map(params (n, P), cups (n, 3), record_trajectory,
+stop) -> list[Rollout]``; no learner knows which executor runs its samples.  ``stop`` is a callable
 checked between rollouts: when it turns true, ``map`` may return the
 rollouts finished so far (a prefix of the batch).
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from .errors import BeerpongError
+from .errors import BeerpongError, ConfigError
 from .rollout import Rollout
 
-__all__ = ["SimulatorSpec", "Executor", "SerialExecutor", "ProcessExecutor", "ExecutorError", "make_executor"]
+__all__ = ["SimulatorSpec", "Executor", "SerialExecutor", "DaskExecutor", "ExecutorError", "make_executor"]
 
 
 class ExecutorError(BeerpongError):
@@ -76,55 +74,126 @@ class SerialExecutor:
         pass
 
 
-_worker_sim: Any = None
+_WORKER_SIMULATORS: dict[str, Any] = {}
 
 
-def _init_worker(spec: SimulatorSpec) -> None:
-    global _worker_sim
-    _worker_sim = spec.build()
+def _worker_simulator(spec: SimulatorSpec) -> Any:
+    """This worker process's simulator for ``spec``, built once and reused (Drake systems cannot be pickled)."""
+    import json
+
+    key = json.dumps([spec.name, spec.options], sort_keys=True, default=str)
+    if key not in _WORKER_SIMULATORS:
+        _WORKER_SIMULATORS[key] = spec.build()
+    return _WORKER_SIMULATORS[key]
 
 
-def _simulate_one(args: tuple[np.ndarray, np.ndarray, bool]) -> Rollout:
-    params, cup, record = args
-    return _worker_sim.simulate(params, cup, record_trajectory=record)
+def _simulate_chunk(spec: SimulatorSpec, params: np.ndarray, cups: np.ndarray, record: bool) -> list[Rollout]:
+    sim = _worker_simulator(spec)
+    return [sim.simulate(p, c, record_trajectory=record) for p, c in zip(params, cups)]
 
 
-class ProcessExecutor:
-    """Evaluates batches in ``n_workers`` processes (spawned, each with its own simulator)."""
+def _build_on_worker(spec: SimulatorSpec) -> str:
+    _worker_simulator(spec)
+    return "ready"
 
-    def __init__(self, spec: SimulatorSpec, n_workers: int) -> None:
+
+#: Environment of every local worker process: one thread per numerical library, so that a computation
+#: gives the same numbers on any worker (and a worker does not compete with the others for the cores).
+SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def dask_client(n_workers: int, scheduler: str | None = None):
+    """``(client, cluster)``: on ``scheduler`` if given (cluster None), else a new ``LocalCluster``.
+
+    The local cluster has ``n_workers`` single-threaded worker processes
+    (:data:`SINGLE_THREADED`), no dashboard, and its scheduler on a free port
+    (8787 may be another cluster's).
+    """
+    import os
+
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ConfigError("this needs dask.distributed", "pip install 'dask[distributed]'") from None
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(f"cannot reach the dask scheduler at {scheduler}: {exc}",
+                              "start one with `dask scheduler` and workers with `dask worker ADDRESS`, "
+                              "or drop --scheduler to use a local cluster") from None
+    saved = {k: os.environ.get(k) for k in SINGLE_THREADED}
+    os.environ.update(SINGLE_THREADED)  # the worker processes inherit it
+    try:
+        cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=40)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return Client(cluster), cluster
+
+
+class DaskExecutor:
+    """Evaluates batches on dask.distributed: a ``LocalCluster`` of ``n_workers`` one-thread processes, or ``scheduler``.
+
+    Each worker builds the simulator once (at start, before the first batch)
+    and reuses it.  A batch is cut into ``2 * n_workers`` chunks, one task
+    each (a task per rollout costs more in scheduling than a rollout takes);
+    the rollouts come back in the order asked.  A worker that dies is
+    replaced and its chunk run again (dask's own recovery, up to 3 times per
+    chunk); a chunk that kills workers every time ends the run with
+    :class:`ExecutorError`, the rollouts returned before it kept.
+    """
+
+    def __init__(self, spec: SimulatorSpec, n_workers: int, scheduler: str | None = None) -> None:
         self.spec = spec
         self.n_workers = int(n_workers)
-        ctx = multiprocessing.get_context("spawn")
-        self._pool = cf.ProcessPoolExecutor(self.n_workers, mp_context=ctx, initializer=_init_worker,
-                                            initargs=(spec,))
+        self._client, self._cluster = dask_client(self.n_workers, scheduler)
+        self._client.run(_build_on_worker, spec)  # every worker builds its simulator now, not in the first batch
 
     def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False,
             stop: Callable[[], bool] | None = None) -> list[Rollout]:
-        jobs = [(np.asarray(p), np.asarray(c), record_trajectory) for p, c in zip(params, cups)]
+        from distributed import KilledWorker
+
+        params, cups = np.asarray(params), np.asarray(cups)
+        n = len(params)
+        if n == 0:
+            return []
+        bounds = np.linspace(0, n, min(n, 2 * self.n_workers) + 1).astype(int)
+        futures = [self._client.submit(_simulate_chunk, self.spec, params[a:b], cups[a:b], record_trajectory,
+                                       pure=False) for a, b in zip(bounds[:-1], bounds[1:])]
         out: list[Rollout] = []
         try:
-            futures = [self._pool.submit(_simulate_one, job) for job in jobs]
             for fut in futures:  # in order; after a stop, keep what has finished and drop the rest
                 if stop is not None and stop() and not fut.done():
                     break
-                out.append(fut.result())
-        except cf.process.BrokenProcessPool:
-            lost = len(jobs) - len(out)
+                out.extend(fut.result())
+        except KilledWorker:
             raise ExecutorError(
-                f"a worker process died (killed, or out of memory) while simulating a batch of {len(jobs)}: the "
-                f"{lost} rollouts of that batch not yet returned are lost; the run ends here, every rollout "
-                "returned before is stored",
+                f"a chunk of a batch of {n} rollouts killed the dask workers that ran it, again and again (out "
+                f"of memory, or a crash in the simulator): the {n - len(out)} rollouts of that batch not yet "
+                "returned are lost; the run ends here, every rollout returned before is stored",
                 "run again (with fewer --workers if memory is short); a new run can be added to the same file",
                 partial=out,
             ) from None
-        for fut in futures[len(out):]:
-            fut.cancel()
+        finally:
+            for fut in futures:
+                if not fut.done():
+                    fut.cancel()
         return out
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
 
 
-def make_executor(spec: SimulatorSpec, simulator, workers: int) -> SerialExecutor | ProcessExecutor:
-    return SerialExecutor(simulator) if workers <= 1 else ProcessExecutor(spec, workers)
+def make_executor(spec: SimulatorSpec | None, simulator, workers: int,
+                  scheduler: str | None = None) -> SerialExecutor | DaskExecutor:
+    """Serial for one worker, else a :class:`DaskExecutor` (on ``scheduler`` if given)."""
+    if workers <= 1 and not scheduler:
+        return SerialExecutor(simulator)
+    return DaskExecutor(spec, workers, scheduler)

@@ -127,7 +127,8 @@ class BaseLearner:
     name: ClassVar[str]
     #: What this learner can do beyond ask/tell (:data:`CAPABILITIES`).
     capabilities: ClassVar[frozenset[str]] = frozenset({"warm_start"})
-    #: How many parameter vectors one ``ask`` returns (a property where it depends on a hyperparameter).
+    #: How many parameter vectors one ``ask`` returns (a property where it depends on a hyperparameter or on
+    #: ``n_params_``; it is read after ``setup``).
     batch_size: ClassVar[int] = 1
     hyperparameters: ClassVar[Mapping[str, Any]] = _Hyperparameters()  # type: ignore[assignment]
 
@@ -143,7 +144,7 @@ class BaseLearner:
         for k, v in values.items():
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ConfigError(f"{self.name}: hyperparameter {k} must be a positive number, got {v!r}",
-                                  f"set {k} to a positive value, e.g. --set {k}=1")
+                                  f"set {k} to a positive number (--set {k}=...)")
 
     # --------------------------------------------------------------- life cycle
     def setup(self, n_params: int, bounds: tuple[np.ndarray, np.ndarray], initial: np.ndarray, seed: int,

@@ -522,30 +522,31 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to find the worker processes")
-def test_a_killed_worker_ends_the_run_with_a_clear_error_recorded_in_the_store(tmp_path, subprocess_env):
-    """SIGKILL of one --workers 2 process gave a BrokenProcessPool traceback and a run marked closed, as if it had
-    finished; the rollouts of that batch were lost without a word."""
-    out = tmp_path / "workers.h5"
-    proc = _start_learning(out, subprocess_env, "--workers", "2")
+def test_a_killed_worker_is_replaced_and_the_run_completes_with_the_serial_rollouts(tmp_path, subprocess_env):
+    """SIGKILL of a dask worker mid-run: dask starts a new one and runs its chunk again; nothing is lost
+    (the process pool before dask ended the run and lost the batch)."""
+    out, serial = tmp_path / "workers.h5", tmp_path / "serial.h5"
+    cmd = [sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "200", "--quiet"]
+    proc = subprocess.Popen([*cmd, "--out", str(out), "--workers", "2"], cwd=tmp_path, env=subprocess_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         _wait_for_rollouts(proc, out, 25)
-        workers = _children(proc.pid)
-        assert workers, "no worker processes found"
+        # the dask worker processes are the children spawned by multiprocessing (not its resource tracker)
+        workers = [p for p in _children(proc.pid) if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        assert len(workers) == 2, "expected two worker processes"
         os.kill(workers[-1], signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=60)
+        stdout, stderr = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
-    text = stderr.decode()
-    assert proc.returncode == 2, text
-    assert "a worker process died" in text and "are lost" in text and "Traceback" not in text, text
-    with open_store(out) as store:
-        (run,) = store.runs()
-        rollouts = store.rollouts()
-    assert not run.closed and "a worker process died" in run.error
-    assert run.n_rollouts == len(rollouts) >= 25
-    _check_sane(rollouts)
+    assert proc.returncode == 0, stderr.decode()
+    subprocess.run([*cmd, "--out", str(serial)], cwd=tmp_path, env=subprocess_env, check=True, timeout=300)
+    with open_store(out) as a, open_store(serial) as b:
+        (run,) = a.runs()
+        assert run.closed and run.n_rollouts == 200
+        assert a.rollouts() == b.rollouts()
 
 
 def test_ctrl_c_in_the_first_moments_is_a_clean_interrupt(tmp_path, subprocess_env):

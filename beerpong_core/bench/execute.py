@@ -20,7 +20,6 @@ bit, with any number of workers.
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,8 +32,6 @@ __all__ = ["run_trial", "run_bench", "stored_trials", "BenchProgress", "STORE_NA
 
 STORE_NAME = "rollouts.h5"
 SPEC_NAME = "bench.json"
-#: Environment of every worker process: one thread for each numerical library (see the module docstring).
-SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 _SIMULATORS: dict[str, Any] = {}
 
@@ -130,31 +127,9 @@ class BenchProgress:
 
 
 def _cluster(workers: int, scheduler: str | None):
-    """A dask client: on ``scheduler`` if given, else on a new LocalCluster of ``workers`` 1-thread processes."""
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise ConfigError("bp bench needs dask.distributed", "pip install 'dask[distributed]'") from None
-    if scheduler:
-        try:
-            return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError) as exc:
-            raise ConfigError(f"cannot reach the dask scheduler at {scheduler}: {exc}",
-                              "start one with `dask scheduler` and workers with `dask worker ADDRESS`, "
-                              "or drop --scheduler to use a local cluster") from None
-    # the workers inherit the environment: one thread per numerical library (see the module docstring)
-    saved = {k: os.environ.get(k) for k in SINGLE_THREADED}
-    os.environ.update(SINGLE_THREADED)
-    try:
-        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    return Client(cluster), cluster
+    from ..executors import dask_client
+
+    return dask_client(workers, scheduler)
 
 
 def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | None = None, resume: bool = False,
