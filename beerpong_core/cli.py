@@ -435,6 +435,9 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
     run_id = result.run_id
     summary = {"learner": learner_name, "scenario": scenario_name, "cup": exp.cup_distance_, "seed": seed,
                "out": str(out_path), "run": run_id, **result.summary()}
+    warm_note = getattr(exp.learner_, "warm_start_summary_", "") if warm else ""
+    if warm:
+        summary["warm_start"] = {"stored": len(exp.prior_), "note": warm_note}
     if as_json:
         click.echo(json.dumps(summary))
     else:
@@ -449,6 +452,8 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
                        "its limit before release (clipped; see docs/scene.md, 'Torque limits')")
         click.echo(f"best reward {summary['best_reward']:.4f}; mean reward of the first 10: "
                    f"{summary['initial_mean_reward']:.4f}, of the last 10: {summary['final_mean_reward']:.4f}")
+        if warm_note:
+            click.echo(f"warm start: {warm_note}")
         click.echo(f"stored in {out_path} ({run_id})")
     if result.interrupted:
         import signal

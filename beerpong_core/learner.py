@@ -163,6 +163,7 @@ class BaseLearner:
         self.task_ = task
         self.started_from_: Rollout | None = None  # the stored throw the first ask started from, if any
         self._prior_used = False
+        self.warm_start_summary_ = ""  # what the warm start did, in words (bp learn prints it)
         self._setup()
 
     def _setup(self) -> None:
@@ -185,6 +186,12 @@ class BaseLearner:
         if stored is not None:
             self.theta_ = self.clip(stored.parameters.astype(float))
             self.started_from_ = stored
+            how = "a success at this cup" if stored.success else f"second bounce at {stored.d2:.2f} m"
+            self.warm_start_summary_ = (f"{self.name} starts from one of {len(self.prior_)} stored throws ({how}; "
+                                        f"cup {float(cup_position[1]):.2f} m)")
+        else:
+            self.warm_start_summary_ = (f"{self.name}: none of the {len(self.prior_)} stored throws bounced twice, table "
+                                        "first, within the limits: it starts from its initial policy")
 
     def ask(self, cup_position: np.ndarray) -> np.ndarray:
         self._require_setup("ask")

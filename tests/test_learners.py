@@ -695,3 +695,55 @@ def test_osp_first_bounce_factor_gradient_matches_finite_differences(first_bounc
         eps = 1e-6
         fd = np.array([(factor(theta + eps * e)[0] - factor(theta - eps * e)[0]) / (2 * eps) for e in np.eye(P)])
         np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
+
+
+# ------------------------------------------------------------------ warm start from a large store
+def test_osp_warm_start_subset_keeps_the_throws_nearest_the_cup_and_failures_near_them():
+    from beerpong_core.experiment import setup_learner
+    from beerpong_core.testing import LineSimulator
+
+    sim = LineSimulator()
+    rng = np.random.default_rng(5)
+    stored = [sim.simulate(rng.uniform(-0.6, 0.6, sim.n_params), sim.cup_position(2.5)) for _ in range(900)]
+    failures = [Rollout(parameters=rng.uniform(-0.6, 0.6, sim.n_params), cup_position=sim.cup_position(2.5),
+                        reward=0.0, status="no_release") for _ in range(300)]
+    learner = OneStepPilco(warm_start_max=100)
+    setup_learner(learner, sim, 0)
+    everything = stored + failures
+    kept = learner.warm_start_subset(everything, 3.0)
+    assert len(kept) == 100
+    in_model = [r for r in kept if learner.in_model(r)]
+    assert len(in_model) == 75 and len(kept) - len(in_model) == 25
+    # the 75 forward-model throws are the 75 whose d2 lies nearest 3.0 m
+    nearest = sorted(stored, key=lambda r: abs(learner.model_value(r) - 3.0))[:75]
+    assert {id(r) for r in in_model} == {id(r) for r in nearest}
+    assert kept == learner.warm_start_subset(everything, 3.0)  # deterministic
+    # below the cap, everything is kept; with the cap off too
+    assert learner.warm_start_subset(everything[:50], 3.0) == everything[:50]
+    off = OneStepPilco(warm_start_max=0)
+    setup_learner(off, sim, 0)
+    assert len(off.warm_start_subset(everything, 3.0)) == len(everything)
+    # the learner takes the subset at its first ask, for the cup asked about, and says so
+    learner.warm_start(everything)
+    assert len(learner.y_) == 0  # nothing fitted before the cup is known
+    learner.ask(sim.cup_position(3.0))
+    assert len(learner.y_) == 100 and learner.warm_start_kept_ == 100
+    assert "kept 100 of 1200 stored rollouts" in learner.warm_start_summary_
+
+
+def test_base_learner_warm_start_starts_from_the_stored_throw_nearest_the_cup():
+    from beerpong_core.experiment import setup_learner
+    from beerpong_core.testing import LineSimulator
+    from beerpong_learners.power import PowerLearner
+
+    sim = LineSimulator()
+    rng = np.random.default_rng(2)
+    stored = [sim.simulate(rng.uniform(-0.6, 0.6, sim.n_params), sim.cup_position(2.2)) for _ in range(200)]
+    learner = PowerLearner()
+    setup_learner(learner, sim, 0)
+    learner.warm_start(stored)
+    learner.ask(sim.cup_position(3.3))
+    best = min(stored, key=lambda r: abs(r.d2 - 3.3))
+    assert learner.started_from_ is best
+    np.testing.assert_array_equal(learner.theta_, best.parameters)
+    assert "starts from one of 200 stored throws" in learner.warm_start_summary_

@@ -108,6 +108,11 @@ A planned point within ``min_step`` of a known one is nudged by ``N(0,
 min_step^2 I)``: the simulator is deterministic, so a repeat would teach the
 model nothing.
 
+**Warm start** (``warm_start_max`` = 400): the stored rollouts become
+model data at the first ``ask``, which names the cup; a store of more than
+``warm_start_max`` gives :meth:`warm_start_subset`'s share of it (the throws
+whose model target lies nearest the cup, and the failures nearest those),
+since each GP step costs n^3 (1.3 s at 1,000 points).
 **Noise schedule** (section 3.1.3): the forward and first-contact models'
 noise std grows with the data,
 ``noise_min + (noise_max - noise_min) min(1, n / noise_ramp)``: with one or
@@ -137,6 +142,7 @@ from dataclasses import dataclass
 from typing import ClassVar, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.special import log_ndtr
 
 from beerpong_core.learner import BaseLearner
@@ -374,6 +380,7 @@ class OneStepPilco(BaseLearner):
     sqp_max_iter: int = 30
     release_window: float = 0.02
     branch_models: bool = True
+    warm_start_max: int = 400
 
     def __post_init__(self) -> None:
         from beerpong_core.errors import ConfigError
@@ -400,6 +407,9 @@ class OneStepPilco(BaseLearner):
             if value is not None and not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"osp: {key} must be {unit} >= 0 (or none: from the simulator's task), got {value!r}",
                                   f"use --set {key}=none, or a number >= 0")
+        if isinstance(self.warm_start_max, bool) or not isinstance(self.warm_start_max, int) or self.warm_start_max < 0:
+            raise ConfigError(f"osp: warm_start_max must be an integer >= 0, got {self.warm_start_max!r}",
+                              "use --set warm_start_max=400 (0 keeps every stored rollout)")
         self._check_positive(trust_region=self.trust_region, b=self.b, n_starts=self.n_starts,
                              start_var=self.start_var, max_distance=self.max_distance,
                              noise_min=self.noise_min, noise_max=self.noise_max, noise_ramp=self.noise_ramp,
@@ -448,6 +458,9 @@ class OneStepPilco(BaseLearner):
         self._since_refit = 0
         self.last_plan_ = None
         self._loaded_gp: GaussianProcess | None = None
+        self._pending_prior: list[Rollout] = []  # warm-start rollouts not yet model data (taken at the first ask)
+        self.warm_start_kept_ = 0
+        self.warm_start_summary_ = ""
 
     def _add(self, thetas: np.ndarray, targets: np.ndarray, first: np.ndarray | float | None = None,
              t2: np.ndarray | float | None = None, in_model: np.ndarray | bool = True,
@@ -469,14 +482,60 @@ class OneStepPilco(BaseLearner):
                   np.array([r.release_time for r in rollouts]))
 
     def warm_start(self, rollouts: Sequence[Rollout]) -> None:
+        """Take stored rollouts as model data: at the first ``ask`` (which names the cup), at most
+        ``warm_start_max`` of them (:meth:`warm_start_subset`); at once, for the last cup, after rollouts of its own."""
         super().warm_start(rollouts)
-        good = [r for r in rollouts if r.parameters.shape == (self.n_params_,) and np.all(np.isfinite(r.parameters))]
-        if good:
-            self._add_rollouts(good)
-            self._since_refit = self.refit_every  # refit on the first proposal
+        self._pending_prior.extend(r for r in rollouts
+                                   if r.parameters.shape == (self.n_params_,) and np.all(np.isfinite(r.parameters)))
+        if self.history_:
+            self._take_prior(self.history_[-1].cup_position)
 
     def _start_from_prior(self, cup_position: np.ndarray) -> None:
-        """Nothing: the stored rollouts are model data, and the first plan starts from the throws rated best."""
+        """The stored rollouts become model data (the first plan starts from the throws rated best)."""
+        self._take_prior(cup_position)
+
+    def _take_prior(self, cup_position: np.ndarray) -> None:
+        good, self._pending_prior = self._pending_prior, []
+        if not good:
+            return
+        kept = self.warm_start_subset(good, float(cup_position[1]))
+        self._add_rollouts(kept)
+        self._since_refit = self.refit_every  # refit on the first proposal
+        self.warm_start_kept_ = len(kept)
+        self.warm_start_summary_ = (f"osp kept {len(kept)} of {len(good)} stored rollouts" + (
+            f" (warm_start_max: those whose model target lies nearest the cup at {float(cup_position[1]):.2f} m, "
+            "and the failed throws nearest them)" if len(kept) < len(good) else ""))
+
+    def warm_start_subset(self, rollouts: Sequence[Rollout], target: float) -> list[Rollout]:
+        """The stored rollouts OSP fits on for a cup at ``target`` (m): all, or ``warm_start_max`` of them.
+
+        A GP costs n^3: a bench store of 10,000 rollouts would take minutes
+        per step.  The rule: three quarters of the cap go to the forward
+        model's throws whose target (the rim crossing) lies nearest
+        ``target``, the rest to the other throws (no first bounce on the
+        table, straight into the cup, ...) nearest those in parameter space
+        (scaled by the bounds), which tell the constraint models where
+        failure begins; either share fills up from the other when it runs
+        short.  In file order within equal distances, so the choice is
+        deterministic.
+        """
+        rollouts = list(rollouts)
+        cap = int(self.warm_start_max)
+        if cap <= 0 or len(rollouts) <= cap:
+            return rollouts
+        in_model = np.array([self.in_model(r) for r in rollouts], dtype=bool)  # (n,)
+        y = np.array([self.model_value(r) for r in rollouts])  # (n,)
+        model_rows = np.flatnonzero(in_model)
+        other_rows = np.flatnonzero(~in_model)
+        n_model = min(len(model_rows), max(cap - len(other_rows), (3 * cap) // 4))
+        chosen = model_rows[np.argsort(np.abs(y[model_rows] - target), kind="stable")[:n_model]]
+        n_other = min(len(other_rows), cap - n_model)
+        if n_other > 0:
+            X = np.array([r.parameters for r in rollouts]) / np.maximum(self.high_ - self.low_, 1e-12)  # (n, P)
+            anchors = X[chosen] if len(chosen) else X[other_rows[:1]]
+            d, _ = cKDTree(anchors).query(X[other_rows])  # (n_other,) distance to the nearest chosen throw
+            chosen = np.concatenate([chosen, other_rows[np.argsort(d, kind="stable")[:n_other]]])
+        return [rollouts[i] for i in np.sort(chosen)]
 
     def load_model(self, path: str) -> None:
         """Start from a GP fitted offline (``bp gp fit --out``): its data and hyperparameters."""
