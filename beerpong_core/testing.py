@@ -526,8 +526,13 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
                       learned_state, tell_prefix, warm_start, learning_loop)]
 
 
-def check_learner(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
-    """Run every learner check on the class ``cls``."""
+def check_learner(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0, n_rounds: int | None = None) -> None:
+    """Run every learner check on the class ``cls`` (``n_rounds``, of beerpong 0.1, is deprecated: use ``n_rollouts``)."""
+    if n_rounds is not None:
+        import warnings
+
+        warnings.warn("check_learner(n_rounds=...) is deprecated: the checks run n_rollouts rollouts (default 40, "
+                      "past an initial design)", DeprecationWarning, stacklevel=2)
     for check in learner_checks(cls, n_rollouts=n_rollouts, seed=seed):
         check()
 

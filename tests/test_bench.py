@@ -72,7 +72,8 @@ def test_quick_static_bench_writes_store_summary_figures_and_report(tmp_path, su
     assert wall < 180, f"--quick took {wall:.0f} s; it must stay within 3 minutes"
 
 
-def test_same_rollouts_with_one_or_two_workers_and_after_a_kill_and_resume(tmp_path, subprocess_env):
+def test_same_rollouts_with_one_or_two_workers_an_existing_cluster_and_after_a_kill_and_resume(tmp_path,
+                                                                                               subprocess_env):
     one, two, killed = tmp_path / "one", tmp_path / "two", tmp_path / "killed"
     a = bp("bench", "static", *SMALL, "--workers", "1", "--out", one, "--json", env=subprocess_env)
     assert a.returncode == 0, a.stderr
@@ -82,6 +83,29 @@ def test_same_rollouts_with_one_or_two_workers_and_after_a_kill_and_resume(tmp_p
     assert set(ra) == {"static/fd/0", "static/fd/1", "static/osp/0", "static/osp/1"}
     assert ra == rb  # Rollout ==: every field, bit for bit
     assert comparable(json.loads(a.stdout)) == comparable(json.loads(b.stdout))
+
+    # an existing cluster (dask scheduler + dask worker, started single-threaded as the README says)
+    env = {**subprocess_env, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    file = tmp_path / "scheduler.json"
+    daemons = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--scheduler-file", str(file),
+                                 "--port", "0", "--dashboard-address", ":0"], env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)]
+    try:
+        deadline = time.time() + 60
+        while not file.exists() and time.time() < deadline:
+            time.sleep(0.2)
+        daemons.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
+                                         str(file), "--nthreads", "1", "--nworkers", "2"], env=env,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+        address = json.loads(file.read_text())["address"]
+        e = bp("bench", "static", *SMALL, "--scheduler", address, "--out", tmp_path / "ext", "--quiet",
+               env=subprocess_env)
+        assert e.returncode == 0, e.stderr
+    finally:
+        for d in daemons:
+            os.killpg(d.pid, signal.SIGKILL)
+            d.wait()
+    assert trials_of(tmp_path / "ext" / "rollouts.h5") == ra
 
     # a bench killed (SIGKILL, driver and workers) once a trial is stored, then resumed
     proc = subprocess.Popen([sys.executable, "-m", "beerpong_core.cli", "bench", "static", *SMALL, "--workers", "1",
