@@ -236,12 +236,31 @@ def load_parameters(path: str, n_params: int) -> Any:
         except ValueError:
             raise ConfigError(f"{path!r} is neither JSON nor a list of numbers",
                               f'write {n_params} numbers, e.g. [1.25, 1.2, 0.0, ...] or {{"parameters": [...]}}') from None
+    if isinstance(data, dict) and "parameters" not in data and isinstance(data.get("throws"), list):
+        return data  # a list of throws (datasets/known_good.json): the caller picks one by its cup
     if isinstance(data, dict):
         if "parameters" not in data:
             raise ConfigError(f"{path!r} holds a JSON object without a 'parameters' key",
                               'write {"parameters": [...]} or a plain JSON list')
+        if "cup" in data:
+            return data  # bp store best's record: the caller takes its cup too
         data = data["parameters"]
     return data
+
+
+def _pick_throw(data: dict, path: str, cup: float | None) -> tuple[Any, float, str]:
+    """``(parameters, cup, label)`` of the entry of a ``{"throws": [...]}`` file for ``cup`` (the first without one)."""
+    throws = [t for t in data["throws"] if isinstance(t, dict) and "parameters" in t]
+    if not throws:
+        raise ConfigError(f"{path!r} lists no throws with 'parameters'", 'write {"throws": [{"parameters": [...]}]}')
+    if cup is None:
+        t = throws[0]
+        return t["parameters"], float(t.get("cup_distance", 0.0)) or None, f"{path}, entry 0"
+    for i, t in enumerate(throws):
+        if "cup_distance" in t and abs(float(t["cup_distance"]) - cup) < 1e-6:
+            return t["parameters"], cup, f"{path}, entry {i}"
+    cups = ", ".join(f"{float(t['cup_distance']):g}" for t in throws if "cup_distance" in t)
+    raise ConfigError(f"{path!r} has no throw for the cup at {cup:g} m", f"use --cup with one of: {cups}")
 
 
 def make_simulator(name: str, options: dict[str, Any] | None = None):
@@ -254,7 +273,8 @@ def make_simulator(name: str, options: dict[str, Any] | None = None):
 
 @cli.command("throw")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
-              help="File with the 15 parameters (JSON list, {\"parameters\": [...]}, or numbers).")
+              help="File with the 15 parameters: a JSON list, {\"parameters\": [...]} (bp store best), "
+                   "{\"throws\": [...]} (datasets/known_good.json, the entry for --cup), or numbers.")
 @click.option("--init-seed", type=int, default=None,
               help="Use the paper's random initialisation with this seed (default 0 when --params is not given).")
 @click.option("--cup", type=float, default=None, help="Cup distance from the robot (m); default: the simulator's.")
@@ -279,6 +299,15 @@ def throw_cmd(params_file: str | None, init_seed: int | None, cup: float | None,
     if params_file is not None:
         params = load_parameters(params_file, sim.n_params)
         source = params_file
+        if isinstance(params, dict) and "throws" in params:  # {"throws": [...]}: the entry for --cup
+            params, file_cup, source = _pick_throw(params, params_file, cup)
+            cup = file_cup if cup is None else cup
+        elif isinstance(params, dict):  # {"parameters": [...], "cup": C} (bp store best): its cup by default
+            file_cup = params.get("cup")
+            params = params["parameters"]
+            if cup is None and isinstance(file_cup, (int, float)) and not isinstance(file_cup, bool):
+                cup = float(file_cup)
+                source = f"{params_file} (its cup, {cup:g} m)"
     else:
         seed = 0 if init_seed is None else init_seed
         params = sim.initial_parameters(np.random.default_rng(seed))
@@ -420,7 +449,7 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
             click.echo(f"recovered {out_path}: its last writer stopped without closing it (killed, or its disk "
                        f"full); every rollout it stored is kept, and this run is added as {writer.run_id}", err=True)
 
-    with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=None if not quiet else _Null(),
+    with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=sys.stderr if not quiet else _Null(),
                            show_eta=True, show_pos=True,
                            item_show_func=lambda _: f"best {state['best']:.3f} last {state['last']:.3f} "
                                                     f"successes {state['succ']}") as bar:
@@ -452,6 +481,11 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
                        "its limit before release (clipped; see docs/scene.md, 'Torque limits')")
         click.echo(f"best reward {summary['best_reward']:.4f}; mean reward of the first 10: "
                    f"{summary['initial_mean_reward']:.4f}, of the last 10: {summary['final_mean_reward']:.4f}")
+        why = result.why_no_reward()
+        if why:
+            click.echo(why)
+        if summary["best_parameters"] is not None:
+            click.echo(f"best parameters: {json.dumps([round(x, 6) for x in summary['best_parameters']])}")
         if warm_note:
             click.echo(f"warm start: {warm_note}")
         click.echo(f"stored in {out_path} ({run_id})")
@@ -508,6 +542,45 @@ def store_info(path: str) -> None:
             click.echo(f"{run.run_id}  {m.get('learner')}  {m.get('scenario')}  sim {m.get('simulator')} "
                        f"{m.get('simulator_config_hash')}  {run.n_rollouts} rollouts  "
                        f"{_run_state(run)}  {m.get('start_time')}")
+
+
+@store_group.command("best")
+@click.argument("path", type=click.Path(dir_okay=False))
+@click.option("--run", "run_id", default=None, help="Only this run (run-0001, or 1).")
+@click.option("--cup", type=float, default=None, help="Only rollouts thrown at this cup distance (m).")
+@click.option("--successes", is_flag=True, help="Only safe successes (the game's rule, within every limit).")
+def store_best(path: str, run_id: str | None, cup: float | None, successes: bool) -> None:
+    """Print the best stored throw as JSON that bp throw --params takes (parameters, cup, reward, where it is).
+
+    \b
+    Examples:
+      bp store best bp-runs/osp.h5 > best.json && bp throw --params best.json --cup 2.8
+      bp store best datasets/run42.h5 --cup 3.1 --successes
+    """
+    from .store import open_store
+
+    wanted = None if run_id is None else (f"run-{int(run_id):04d}" if run_id.isdigit() else run_id)
+    best = None
+    with open_store(path) as store:
+        runs = store.runs()
+        if wanted is not None and wanted not in {r.run_id for r in runs}:
+            raise ConfigError(f"{path!r} has no run {run_id!r}", f"use one of: {', '.join(r.run_id for r in runs)}")
+        for info in runs:
+            if wanted is not None and info.run_id != wanted:
+                continue
+            for row, r in enumerate(store.rollouts(run=info.run_id, cup=cup)):
+                if successes and not (r.success and r.safe):
+                    continue
+                if best is None or r.reward > best[0].reward:
+                    best = (r, info.run_id, row)
+    if best is None:
+        what = " safe successes" if successes else " rollouts"
+        raise ConfigError(f"{path!r} holds no{what}" + (f" at the cup {cup:g} m" if cup is not None else "")
+                          + (f" in {run_id}" if run_id else ""), "drop a filter, or record rollouts first")
+    r, rid, row = best
+    click.echo(json.dumps({"parameters": [float(x) for x in r.parameters], "cup": float(r.cup_position[1]),
+                           "reward": float(r.reward), "success": bool(r.success and r.safe), "d2": float(r.d2),
+                           "store": str(path), "run": rid, "row": row}))
 
 
 @store_group.command("repair")

@@ -66,7 +66,43 @@ class LearnResult:
             "final_mean_reward": float(rewards[-last:].mean()) if rewards.size else None,
             "seconds": round(self.seconds, 3),
             "interrupted": self.interrupted,
+            "best_parameters": (None if not self.rollouts else
+                                [float(x) for x in max(self.rollouts, key=lambda r: r.reward).parameters]),
+            "statuses": _counts(r.status for r in self.rollouts),
+            "bounces": _counts(_bounce_class(r) for r in self.rollouts),
         }
+
+    def why_no_reward(self) -> str | None:
+        """When every reward is (nearly) 0, below 1e-4, what the throws did, in words (None otherwise)."""
+        if not self.rollouts or any(r.reward >= 1e-4 for r in self.rollouts):
+            return None
+        n = len(self.rollouts)
+        counts = self.summary()["bounces"]
+        parts = [f"{k} {_BOUNCE_WORDS.get(c, c)}" for c, k in sorted(counts.items(), key=lambda item: -item[1])]
+        if set(counts) == {"2+"}:
+            return (f"every one of the {n} throws scored below 1e-4: all bounced twice, table first, but the second "
+                    "bounce came down far from the cup (the reward falls off within centimetres)")
+        return (f"every one of the {n} throws scored below 1e-4 ({', '.join(parts)}): the paper's reward needs a "
+                "first bounce on the table and a second bounce near the cup")
+
+
+_BOUNCE_WORDS = {"no_release": "never released the ball", "0": "never bounced", "1": "bounced once",
+                 "not_table_first": "touched something else before the table", "2+": "bounced twice or more"}
+
+
+def _bounce_class(r: Rollout) -> str:
+    if not r.released:
+        return "no_release"
+    if r.n_bounces >= 1 and r.bounces[0].body != "table":
+        return "not_table_first"
+    return "2+" if r.n_bounces >= 2 else str(r.n_bounces)
+
+
+def _counts(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for item in items:
+        out[item] = out.get(item, 0) + 1
+    return out
 
 
 def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None, n_updates: int | None = None,

@@ -22,6 +22,8 @@ from beerpong_core.testing import assert_user_error
 from beerpong_core.cli import cli
 from beerpong_core.rollout import Rollout
 
+REPO = Path(__file__).resolve().parents[1]
+
 BP_SCRIPT = Path(sys.executable).parent / "bp"
 PARAMS = [1.25, 1.2, 0.0, 0.1, -0.1, 0.2, 0.0, 0.05, 0.1, -0.2, 0.0, 0.3, -0.1, 0.0, 0.1]
 
@@ -359,3 +361,62 @@ def test_out_paths_that_cannot_be_a_store_are_a_clear_error(tmp_path):
     for args in (["store", "info", str(weird)], ["learn", "--plugin", "fd", "--rollouts", "2", "--out", str(weird)]):
         assert_user_error(CliRunner().invoke(cli, args), "/runs is a dataset")
     assert weird.read_bytes() == before
+
+
+# ------------------------------------------------------------------ taking results out
+@pytest.mark.drake
+def test_store_best_prints_what_bp_throw_replays(tmp_path):
+    pytest.importorskip("pydrake")
+    store = REPO / "datasets" / "run42.h5"
+    result = CliRunner().invoke(cli, ["store", "best", str(store), "--run", "2"])
+    assert result.exit_code == 0, result.output
+    best = json.loads(result.stdout)
+    assert len(best["parameters"]) == 15 and best["run"] == "run-0002"
+    from beerpong_core.store import open_store
+
+    with open_store(store) as s:
+        rollouts = s.rollouts(run="run-0002")
+    assert best["reward"] == max(r.reward for r in rollouts) == rollouts[best["row"]].reward
+    path = tmp_path / "best.json"
+    path.write_text(result.stdout)
+    thrown = CliRunner().invoke(cli, ["throw", "--params", str(path), "--json"])  # at the file's cup
+    assert thrown.exit_code == 0, thrown.output
+    again = json.loads(thrown.stdout)
+    assert again["reward"] == best["reward"] and again["cup_position"][1] == best["cup"]
+    assert_user_error(CliRunner().invoke(cli, ["store", "best", str(store), "--run", "9"]), "has no run '9'")
+    assert_user_error(CliRunner().invoke(cli, ["store", "best", str(store), "--cup", "3.123"]), "holds no rollouts")
+
+
+@pytest.mark.drake
+@pytest.mark.parametrize("cup", [2.0, 2.8, 3.6])
+def test_bp_throw_takes_the_known_good_throws_by_cup(cup):
+    pytest.importorskip("pydrake")
+    path = REPO / "datasets" / "known_good.json"
+    result = CliRunner().invoke(cli, ["throw", "--params", str(path), "--cup", str(cup), "--json"])
+    assert result.exit_code == 0, result.output
+    record = json.loads(result.stdout)
+    assert record["success"] is True and record["cup_position"][1] == cup
+
+
+def test_bp_throw_names_the_cups_a_throws_file_has(tmp_path):
+    path = REPO / "datasets" / "known_good.json"
+    assert_user_error(CliRunner().invoke(cli, ["throw", "--params", str(path), "--cup", "3.0"]),
+                      "has no throw for the cup at 3 m", "2, 2.8, 3.6")
+
+
+@pytest.mark.drake
+def test_learn_json_is_one_document_with_the_progress_bar_on_and_says_why_rewards_are_zero(tmp_path):
+    pytest.importorskip("pydrake")
+    out = tmp_path / "r.h5"
+    proc = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--updates", "1",
+                           "--cup", "3.6", "--set", "sigma0=0.0001", "--out", str(out), "--json"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)  # the whole of stdout: progress went to stderr
+    assert summary["rollouts"] == 20 and len(summary["best_parameters"]) == 15
+    assert sum(summary["statuses"].values()) == 20 and sum(summary["bounces"].values()) == 20
+    text = CliRunner().invoke(cli, ["learn", "--plugin", "fd", "--updates", "1", "--cup", "3.6", "--set",
+                                    "sigma0=0.0001", "--out", str(out), "--quiet"])
+    assert text.exit_code == 0, text.output
+    assert "every one of the 20 throws scored below 1e-4" in text.output and "best parameters: [" in text.output
+    assert "1 update in" in text.output
