@@ -19,7 +19,7 @@ import pytest
 
 from beerpong_core.store import open_store
 
-pytestmark = pytest.mark.drake
+pytestmark = [pytest.mark.drake, pytest.mark.slow]
 pytest.importorskip("pydrake")
 
 LIMIT_KB = 300  # bash's ulimit -f counts 1024-byte blocks: ~500 rollouts of FD fit, the run asks for 3,000

@@ -419,6 +419,7 @@ def osp_rollouts_to_success(sim, seed: int, target: float, prior=(), limit: int 
     return None
 
 
+@pytest.mark.slow
 def test_osp_finds_the_cup_from_the_paper_initialisation(toy):
     # One run is chaotic at the level of rounding: one BLAS thread instead of two changed these
     # runs from (4, 6, 11, 8, 23, 9, 1, 9) to (12, 6, 20, 6, 16, 11, 1, 8) rollouts.  So the test

@@ -180,6 +180,7 @@ def _check_sane(rollouts: list[Rollout], cup: float = 2.8) -> None:
         assert r.n_bounces >= 2 or r.reward == 0.0
 
 
+@pytest.mark.slow
 def test_sigkill_leaves_every_written_rollout_readable(tmp_path, subprocess_env):
     out = tmp_path / "killed.h5"
     proc = _start_learning(out, subprocess_env)
@@ -204,6 +205,7 @@ def test_sigkill_leaves_every_written_rollout_readable(tmp_path, subprocess_env)
     assert not list(tmp_path.glob(".killed.h5.creating-*"))
 
 
+@pytest.mark.slow
 def test_ctrl_c_exits_130_with_the_run_closed(tmp_path, subprocess_env):
     out = tmp_path / "interrupted.h5"
     proc = _start_learning(out, subprocess_env, "--json")
@@ -251,6 +253,7 @@ def _check_stopped_cleanly(out: Path, stdout: bytes) -> list[Rollout]:
     return rollouts
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_sigterm_and_sighup_stop_like_ctrl_c(tmp_path, subprocess_env, sig, code):
     """SIGTERM (timeout, systemd, Slurm, docker stop) and SIGHUP ended bp learn at once, leaving the file as a
@@ -549,6 +552,7 @@ def test_a_killed_worker_is_replaced_and_the_run_completes_with_the_serial_rollo
         assert a.rollouts() == b.rollouts()
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_the_first_moments_is_a_clean_interrupt(tmp_path, subprocess_env):
     """Ctrl-C within the first second printed click's 'Aborted!' (or a traceback) instead of '(interrupted)'."""
     outcomes = []

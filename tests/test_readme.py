@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -41,6 +43,7 @@ def test_every_hook_is_documented():
             assert f"`{name}(" in doc, f"{name} is not described in docs/plugins.md"
 
 
+@pytest.mark.slow
 def test_the_python_api_example_runs(tmp_path, monkeypatch):
     """The README's Python API block, executed as written (it learns: OSP on the Drake simulator)."""
     text = (ROOT / "README.md").read_text()
