@@ -103,7 +103,8 @@ def cli() -> None:
               help="Also list each learner's hyperparameters, capabilities and batch size, and each scenario's options.")
 @click.option("--check", "run_checks", is_flag=True,
               help="Run the conformance checks (beerpong_core.testing) on every installed plugin; exit 1 if one fails.")
-def plugins_cmd(as_json: bool, details: bool, run_checks: bool) -> None:
+@click.option("--only", multiple=True, metavar="NAME", help="With --check: only the plugins of this name (repeatable).")
+def plugins_cmd(as_json: bool, details: bool, run_checks: bool, only: tuple[str, ...]) -> None:
     """List every registered simulator, learner and scenario, with its distribution and version.
 
     \b
@@ -111,12 +112,20 @@ def plugins_cmd(as_json: bool, details: bool, run_checks: bool) -> None:
       bp plugins
       bp plugins --details          what --set and --scenario-set accept
       bp plugins --check            the conformance checks, a line per check
+      bp plugins --check --only osp the checks of one plugin
     """
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         reg = _registry()
+    if only and not run_checks:
+        raise ConfigError("--only goes with --check", "write bp plugins --check --only NAME")
     if run_checks:
-        _run_plugin_checks(reg, as_json)
+        known = {n for kind in ("simulators", "learners", "scenarios") for n in reg.of(kind)}
+        unknown = [n for n in only if n not in known]
+        if unknown:
+            raise ConfigError(f"no plugin named {', '.join(map(repr, unknown))} is registered",
+                              f"use one of: {', '.join(sorted(known))}")
+        _run_plugin_checks(reg, as_json, set(only))
         return
     rows = []
     for kind in ("simulators", "learners", "scenarios"):
@@ -182,11 +191,13 @@ def _detail_lines(row: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _run_plugin_checks(reg, as_json: bool) -> None:
+def _run_plugin_checks(reg, as_json: bool, only: set[str]) -> None:
     from .testing import registry_checks
 
     results = []
     for check in registry_checks(reg):
+        if only and check.plugin not in only:
+            continue
         try:
             check()
             results.append({"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": True, "error": None})

@@ -315,3 +315,28 @@ def test_hookspec_is_in_docs_plugins_md(name):
     if not doc.is_file():
         pytest.skip("docs/plugins.md does not exist")
     assert name in doc.read_text(), f"docs/plugins.md does not mention {name}"
+
+
+GHOST = '''
+from beerpong_core.hookspecs import hookimpl
+from beerpong_core.plugins import Lazy
+
+@hookimpl
+def bp_register_learners(register):
+    register("ghost", Lazy("ghost_mod:NoSuchLearner"), description="names a class that does not exist")
+'''
+
+
+def test_a_lazy_target_that_does_not_exist_is_listed_then_a_clean_error_and_a_failed_check(tmp_path):
+    root = fake_distribution(tmp_path / "site", "beerpong-ghost", "0.1", {"ghost": "ghost_mod"}, {"ghost_mod": GHOST})
+    listed = bp(["plugins"], root)
+    assert listed.returncode == 0 and "ghost" in listed.stdout  # registering is cheap: nothing is imported yet
+    learn = bp(["learn", "--plugin", "ghost", "--rollouts", "1", "--out", str(tmp_path / "g.h5"), "--quiet"], root)
+    assert learn.returncode == 2, learn.stderr
+    assert "Lazy('ghost_mod:NoSuchLearner'): module 'ghost_mod' has no 'NoSuchLearner'" in learn.stderr
+    assert "Traceback" not in learn.stderr and not (tmp_path / "g.h5").exists()
+    check = bp(["plugins", "--check", "--only", "ghost"], root)
+    assert check.returncode == 1
+    assert "FAIL  learner   ghost      resolves" in check.stdout and "NoSuchLearner" in check.stdout
+    details = bp(["plugins", "--details"], root)
+    assert details.returncode == 0 and "cannot import" in details.stdout
