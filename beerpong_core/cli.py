@@ -453,21 +453,29 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
         click.echo(f"model: {model}", err=True)
     out_path = Path(out) if out is not None else _default_out(learner_name)
     total = exp.total_rollouts(n_rollouts, n_updates)
-    state = {"best": 0.0, "last": 0.0, "succ": 0}
+    state: dict[str, Any] = {"best": 0.0, "last": 0.0, "succ": 0, "times": []}
 
     def on_open(writer) -> None:
         if writer.recovered:
             click.echo(f"recovered {out_path}: its last writer stopped without closing it (killed, or its disk "
                        f"full); every rollout it stored is kept, and this run is added as {writer.run_id}", err=True)
 
+    def status(_) -> str:
+        text = f"best {state['best']:.3f} last {state['last']:.3f} successes {state['succ']}"
+        eta = _eta(state["times"], total)
+        return text if eta is None else f"{text}  ETA {eta}"
+
+    # click's own ETA extrapolates the first rollouts, which carry the start-up (OSP's first model fits): ours
+    # is the median time per rollout of the last 20, shown from the third rollout on
     with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=sys.stderr if not quiet else _Null(),
-                           show_eta=True, show_pos=True,
-                           item_show_func=lambda _: f"best {state['best']:.3f} last {state['last']:.3f} "
-                                                    f"successes {state['succ']}") as bar:
+                           show_eta=False, show_pos=True, item_show_func=status) as bar:
         def on_rollout(k: int, r) -> None:
+            import time as _time
+
             state["best"] = max(state["best"], r.reward)
             state["last"] = r.reward
             state["succ"] += int(r.success)
+            state["times"].append(_time.perf_counter())
             bar.update(1, r)
 
         result = exp.run(n_rollouts=n_rollouts, n_updates=n_updates, out=out_path, on_rollout=on_rollout,
@@ -508,6 +516,16 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
             click.echo(f"stopped by {signal.Signals(signum).name}; the run is closed, every finished rollout stored",
                        err=True)
         raise SystemExit(128 + int(signum))
+
+
+def _eta(times: list[float], total: int) -> str | None:
+    """The time left, from the median interval between the last 20 rollouts (None before the third)."""
+    if len(times) < 3:
+        return None
+    recent = times[-21:]
+    step = sorted(b - a for a, b in zip(recent, recent[1:]))[(len(recent) - 1) // 2]
+    left = max(0, total - len(times)) * step
+    return f"{int(left) // 60}m{int(left) % 60:02d}s" if left >= 60 else f"{left:.0f}s"
 
 
 def _make_out_directory(out_path: Path) -> None:
