@@ -561,16 +561,36 @@ def store_group() -> None:
 
 @store_group.command("info")
 @click.argument("path", type=click.Path(dir_okay=False))
-def store_info(path: str) -> None:
-    """List the runs of a store with their learner, scenario, simulator hash and size."""
+@click.option("--json", "as_json", is_flag=True, help="Print the runs as one JSON document.")
+def store_info(path: str, as_json: bool) -> None:
+    """List the runs of a store: learner, scenario, cups, size, successes, best reward, simulator hash, state."""
+    import numpy as np
+
     from .store import open_store
 
+    rows = []
     with open_store(path) as store:
         for run in store.runs():
             m = run.metadata
-            click.echo(f"{run.run_id}  {m.get('learner')}  {m.get('scenario')}  sim {m.get('simulator')} "
-                       f"{m.get('simulator_config_hash')}  {run.n_rollouts} rollouts  "
-                       f"{_run_state(run)}  {m.get('start_time')}")
+            a = store.arrays(run=run.run_id)
+            cups = sorted({round(float(c), 4) for c in a["cup_position"][:, 1]}) if run.n_rollouts else []
+            rows.append({"run": run.run_id, "learner": m.get("learner"), "scenario": m.get("scenario"),
+                         "rollouts": run.n_rollouts, "cups": cups, "successes": int(np.sum(a["success"])),
+                         "best_reward": float(np.max(a["reward"])) if run.n_rollouts else None,
+                         "simulator": m.get("simulator"), "simulator_config_hash": m.get("simulator_config_hash"),
+                         "state": _run_state(run), "start_time": m.get("start_time")})
+    if as_json:
+        click.echo(json.dumps({"store": str(path), "runs": rows}))
+        return
+    click.echo(f"{'run':<9} {'learner':<8} {'scenario':<9} {'rollouts':>8} {'successes':>9} {'best':>6}  "
+               f"{'cups (m)':<22} {'simulator':<24} state")
+    for r in rows:
+        cups = ", ".join(f"{c:g}" for c in r["cups"][:4]) + (f" (+{len(r['cups']) - 4})" if len(r["cups"]) > 4 else "")
+        best = "-" if r["best_reward"] is None else f"{r['best_reward']:.3f}"
+        click.echo(f"{r['run']:<9} {str(r['learner']):<8} {str(r['scenario']):<9} {r['rollouts']:>8} "
+                   f"{r['successes']:>9} {best:>6}  {cups:<22} {r['simulator']} {r['simulator_config_hash']:<15} "
+                   f"{r['state']}")
+    click.echo(f"{len(rows)} runs, {sum(r['rollouts'] for r in rows)} rollouts", err=True)
 
 
 @store_group.command("best")

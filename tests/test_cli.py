@@ -420,3 +420,21 @@ def test_learn_json_is_one_document_with_the_progress_bar_on_and_says_why_reward
     assert text.exit_code == 0, text.output
     assert "every one of the 20 throws scored below 1e-4" in text.output and "best parameters: [" in text.output
     assert "1 update in" in text.output
+
+
+def test_store_info_has_a_header_the_cups_successes_and_json():
+    store = REPO / "datasets" / "run42.h5"
+    text = CliRunner().invoke(cli, ["store", "info", str(store)])
+    assert text.exit_code == 0, text.output
+    lines = text.stdout.splitlines()
+    assert lines[0].split()[:6] == ["run", "learner", "scenario", "rollouts", "successes", "best"]
+    assert len(lines) == 7 and "2.35" in lines[2]
+    data = json.loads(CliRunner().invoke(cli, ["store", "info", str(store), "--json"]).stdout)
+    from beerpong_core.store import open_store
+
+    with open_store(store) as s:
+        for row, run in zip(data["runs"], s.runs()):
+            rollouts = s.rollouts(run=run.run_id)
+            assert row["rollouts"] == len(rollouts) and row["successes"] == sum(r.success for r in rollouts)
+            assert row["best_reward"] == max(r.reward for r in rollouts)
+            assert row["cups"] == sorted({round(float(r.cup_position[1]), 4) for r in rollouts})
