@@ -292,8 +292,10 @@ def make_simulator(name: str, options: dict[str, Any] | None = None):
 @click.option("--sim", "sim_name", default="drake", show_default=True, help="Registered simulator to use.")
 @click.option("--trajectory", is_flag=True, help="Also record the sampled ball trajectory (in --json output).")
 @click.option("--json", "as_json", is_flag=True, help="Print the whole rollout record as JSON.")
+@click.option("--from", "from_store", default=None, metavar="STORE[:RUN[:ROW]]",
+              help="A stored throw: the best of the store (or of RUN), or row ROW of RUN; at its cup unless --cup.")
 def throw_cmd(params_file: str | None, init_seed: int | None, cup: float | None, sim_name: str,
-              trajectory: bool, as_json: bool) -> None:
+              trajectory: bool, as_json: bool, from_store: str | None) -> None:
     """Simulate one throw and report release, bounces, d2, reward and success.
 
     \b
@@ -301,13 +303,25 @@ def throw_cmd(params_file: str | None, init_seed: int | None, cup: float | None,
       bp throw
       bp throw --init-seed 7 --cup 3.0
       bp throw --params theta.json --json > rollout.json
+      bp throw --from bp-runs/osp.h5                 the best throw of a store, at its cup
+      bp throw --from datasets/run42.h5:2:45         row 45 of run-0002
     """
     import numpy as np
+
+    if from_store is not None:
+        if params_file is not None or init_seed is not None:
+            raise ConfigError("--from goes without --params and --init-seed", "use one of them")
+        stored = _stored_throw(from_store)
+        params_file = None
+        init_seed = None
 
     if params_file is not None and init_seed is not None:
         raise ConfigError("--params and --init-seed both given", "use one of them")
     sim = make_simulator(sim_name)
-    if params_file is not None:
+    if from_store is not None:
+        params, source = stored[0].parameters, stored[1]
+        cup = float(stored[0].cup_position[1]) if cup is None else cup
+    elif params_file is not None:
         params = load_parameters(params_file, sim.n_params)
         source = params_file
         if isinstance(params, dict) and "throws" in params:  # {"throws": [...]}: the entry for --cup
@@ -338,6 +352,39 @@ def throw_cmd(params_file: str | None, init_seed: int | None, cup: float | None,
         return
     click.echo(f"parameters    {source}")
     click.echo(rollout.summary())
+
+
+def _stored_throw(spec: str):
+    """``(rollout, label)`` for ``STORE[:RUN[:ROW]]``: the best rollout of the store or run, or the given row."""
+    from .store import open_store
+
+    path, rest = spec, []
+    if not Path(spec).exists():
+        path = spec.split(":", 1)[0]
+        for k in (1, 2):  # STORE:RUN, then STORE:RUN:ROW (a path may hold colons itself)
+            head, *tail = spec.rsplit(":", k)
+            if Path(head).exists():
+                path, rest = head, tail
+                break
+    run = rest[0] if rest else None
+    row = rest[1] if len(rest) > 1 else None
+    if not Path(path).exists():
+        raise ConfigError(f"--from {spec!r}: no store at {path!r}", "write --from STORE[:RUN[:ROW]], e.g. --from runs.h5:1:0")
+    wanted = None if run is None else (f"run-{int(run):04d}" if run.isdigit() else run)
+    with open_store(path) as store:
+        runs = [r.run_id for r in store.runs()]
+        if wanted is not None and wanted not in runs:
+            raise ConfigError(f"--from {spec!r}: {path!r} has no run {run!r}", f"use one of: {', '.join(runs)}")
+        rollouts = store.rollouts(run=wanted)
+    if not rollouts:
+        raise ConfigError(f"--from {spec!r}: no rollouts stored there", "record rollouts first (bp learn --out FILE)")
+    if row is not None:
+        if not row.isdigit() or int(row) >= len(rollouts):
+            raise ConfigError(f"--from {spec!r}: row {row!r} is not one of {wanted}'s rows 0-{len(rollouts) - 1}",
+                              "give a row number within the run")
+        return rollouts[int(row)], f"{path}, {wanted} row {row}"
+    best = max(range(len(rollouts)), key=lambda i: rollouts[i].reward)
+    return rollouts[best], f"{path}, the best throw {'of ' + wanted if wanted else 'stored'} (reward {rollouts[best].reward:.4f})"
 
 
 def _validate_cli_params(params: Any, n: int):

@@ -438,3 +438,22 @@ def test_store_info_has_a_header_the_cups_successes_and_json():
             assert row["rollouts"] == len(rollouts) and row["successes"] == sum(r.success for r in rollouts)
             assert row["best_reward"] == max(r.reward for r in rollouts)
             assert row["cups"] == sorted({round(float(r.cup_position[1]), 4) for r in rollouts})
+
+
+@pytest.mark.drake
+def test_bp_throw_from_a_store_replays_a_stored_row_or_the_best_throw():
+    pytest.importorskip("pydrake")
+    from beerpong_core.store import open_store
+
+    store = REPO / "datasets" / "run42.h5"
+    with open_store(store) as s:
+        row = s.rollouts(run="run-0002")[45]
+        best = max(s.rollouts(), key=lambda r: r.reward)
+    for spec, expected in ((f"{store}:2:45", row), (f"{store}:run-0002:45", row), (str(store), best)):
+        result = CliRunner().invoke(cli, ["throw", "--from", spec, "--json"])
+        assert result.exit_code == 0, result.output
+        record = json.loads(result.stdout)
+        assert record["parameters"] == expected.parameters.tolist() and record["reward"] == expected.reward
+    assert_user_error(CliRunner().invoke(cli, ["throw", "--from", f"{store}:2:999"]), "row '999'", "rows 0-49")
+    assert_user_error(CliRunner().invoke(cli, ["throw", "--from", "nope.h5:1"]), "no store at 'nope.h5'")
+    assert_user_error(CliRunner().invoke(cli, ["throw", "--from", str(store), "--init-seed", "1"]), "--from goes without")
