@@ -166,3 +166,20 @@ def test_a_resume_with_another_protocol_is_refused(tmp_path, subprocess_env):
                                                 "cup_range": [2.0, 3.7], "seed": 0, "budget_updates": {}}))
     result = bp("bench", "static", "--learners", "fd", "--trials", "2", "--out", out, "--resume", env=subprocess_env)
     assert result.returncode == 2 and "holds another bench" in result.stderr, result.stderr
+
+
+def test_quick_shifting_bench_marks_the_moves_and_counts_the_first_throws_after_them(tmp_path, subprocess_env):
+    out = tmp_path / "shift"
+    result = bp("bench", "shifting", "--quick", "--workers", "2", "--out", out, "--json", env=subprocess_env)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    s = summary["learners"]["osp"]
+    assert s["trials_done"] == 2 and s["rollouts"] == 20
+    # moves every 5 rollouts: the first throws after them are rollout 5 (first half), 10 and 15 (second), 0-based
+    assert s["after_move"]["first_half"]["moves"] == 2 and s["after_move"]["second_half"]["moves"] == 4
+    for cups in s["cups"]:
+        assert len(cups) == 20 and all(2.0 <= c <= 3.7 for c in cups)
+        assert all(len(set(cups[b:b + 5])) == 1 for b in range(0, 20, 5))  # one cup per block of 5
+        assert len(set(cups)) == 4  # and a new one at every move
+    assert (out / "fig6_shifting.png").read_bytes()[:4] == b"\x89PNG"
+    assert "first throw after a move" in (out / "report.md").read_text()

@@ -181,6 +181,7 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out!r} is a file", "give a directory")
     t0 = time.perf_counter()
+    env = _environment()  # the code this bench runs is the code installed now, not when it ends
 
     def on_trial(progress, trial, result) -> None:
         if quiet:
@@ -204,7 +205,7 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
     progress = run_bench(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume, on_trial=on_trial)
     timing = {"wall_seconds": round(time.perf_counter() - t0, 2), "workers": None if scheduler else workers,
               "scheduler": scheduler, "resumed": progress.skipped > 0}
-    summary = _finish(out_dir, spec, as_json, timing)
+    summary = _finish(out_dir, spec, as_json, timing, env)
     if not as_json:
         for name, s in summary["learners"].items():
             if s.get("trials_done"):
@@ -213,7 +214,13 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
         click.echo(f"report: {out_dir / 'report.md'}  ({timing['wall_seconds']:.0f} s)")
 
 
-def _finish(out: Path, spec, as_json: bool, timing: dict | None) -> dict[str, Any]:
+def _environment() -> dict[str, Any]:
+    from .results import environment
+
+    return environment(["bp", *sys.argv[1:]])
+
+
+def _finish(out: Path, spec, as_json: bool, timing: dict | None, env: dict | None = None) -> dict[str, Any]:
     """Summary, figures and report from the store (``spec`` None: read from the bench's directory)."""
     from .execute import SPEC_NAME, STORE_NAME
     from .figures import write_figures
@@ -233,7 +240,7 @@ def _finish(out: Path, spec, as_json: bool, timing: dict | None) -> dict[str, An
             previous = json.loads((out / "summary.json").read_text())
         except ValueError:
             previous = {}
-    summary["environment"] = previous.get("environment") or environment(["bp", *sys.argv[1:]])
+    summary["environment"] = env or previous.get("environment") or environment(["bp", *sys.argv[1:]])
     summary["timing"] = timing if timing is not None else previous.get("timing")
     figures = write_figures(summary, out, every=spec.every if spec.kind == "shifting" else None)
     write_report(summary, figures, out)

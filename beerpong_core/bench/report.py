@@ -38,8 +38,8 @@ def write_report(summary: dict[str, Any], figures: list[Path], out: Path) -> Pat
                       f"{spec['every']} rollouts.", ""]
     header = "| learner | trials | succeeded | first success: median (quartiles) | final mean reward |"
     if summary["kind"] == "shifting":
-        header = header[:-1] + " first throw after a move: 1st half / 2nd half |"
-    lines += [header, "|" + " --- |" * header.count("|")[:-1] if False else "|" + " --- |" * (header.count("|") - 1)]
+        header += " first throw after a move: 1st half / 2nd half |"
+    lines += [header, "|" + " --- |" * (header.count("|") - 1)]
     for name, s in summary["learners"].items():
         if not s.get("trials_done"):
             lines.append(f"| {name} | 0 | - | - | - |")
