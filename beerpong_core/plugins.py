@@ -107,9 +107,13 @@ class Registry:
     def get(self, kind: str, name: str) -> Entry:
         table = self.of(kind)
         if name not in table:
+            import difflib
+
             known = ", ".join(sorted(table)) or "none"
+            close = difflib.get_close_matches(name, list(table), n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
             raise PluginError(f"no {kind[:-1]} named {name!r} is registered (known: {known})",
-                              "check the spelling, or install the plugin that provides it (`bp plugins` lists them)")
+                              f"{hint}check the spelling, or install the plugin that provides it (`bp plugins` lists them)")
         return table[name]
 
 

@@ -402,6 +402,7 @@ def test_bool_hyperparameter_of_osp_is_parsed():
 @pytest.mark.parametrize("args, fragments", [
     (["--plugin", "fd", "--scenario", "nope"], ["no scenario named 'nope'", "shifting", "static"]),
     (["--plugin", "nope"], ["no learner named 'nope'", "fd", "osp", "power"]),
+    (["--plugin", "ops"], ["no learner named 'ops'", "did you mean 'osp'?"]),
     (["--plugin", "fd", "--sim", "nope"], ["no simulator named 'nope'", "drake"]),
     (["--plugin", "fd", "--rollouts", "5", "--updates", "1"], ["--rollouts and --updates both given"]),
     (["--plugin", "fd", "--cup", "9"], ["outside the scene's range"]),
