@@ -211,3 +211,18 @@ def fresh_registry():
     reg = get_registry()
     copy = Registry(dict(reg.simulators), dict(reg.learners), dict(reg.scenarios), list(reg.broken))
     yield copy
+
+
+def test_the_examples_of_docs_plugins_md_pass_the_kit():
+    """docs/plugins.md's learner and scenario, executed as written, pass every check."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "plugins.md").read_text()
+    blocks = re.findall(r"```python\n(.+?)\n```", text, flags=re.S)
+    scope: dict = {}
+    for marker in ("class MyLearner", "class EveryOther"):
+        (block,) = [b for b in blocks if marker in b]
+        exec(compile(block, "docs/plugins.md", "exec"), scope)
+    check_learner(scope["MyLearner"])
+    check_scenario(scope["EveryOther"])
