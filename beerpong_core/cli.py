@@ -354,6 +354,28 @@ def throw_cmd(params_file: str | None, init_seed: int | None, cup: float | None,
     click.echo(rollout.summary())
 
 
+def _named_run(store, path: str, run_text: str | None, what: str = "") -> str | None:
+    """The run id ``run_text`` names ("run-0002" or "2"), checked to be in ``store``; None when none is named."""
+    if run_text is None:
+        return None
+    wanted = f"run-{int(run_text):04d}" if run_text.isdigit() else run_text
+    runs = [r.run_id for r in store.runs()]
+    if wanted not in runs:
+        raise ConfigError(f"{what}{path!r} has no run {run_text!r}", f"use one of: {', '.join(runs)}")
+    return wanted
+
+
+def _stored_rows(store, run_id: str | None) -> list[tuple[str, int, Any]]:
+    """``(run id, row within its run, rollout)`` of every stored rollout, or of run ``run_id``'s only."""
+    return [(info.run_id, row, r) for info in store.runs() if run_id in (None, info.run_id)
+            for row, r in enumerate(store.rollouts(run=info.run_id))]
+
+
+def _best_row(rows: list[tuple[str, int, Any]]) -> tuple[str, int, Any]:
+    """The row with the highest reward (the first of equals)."""
+    return max(rows, key=lambda row: row[2].reward)
+
+
 def _stored_throw(spec: str):
     """``(rollout, label)`` for ``STORE[:RUN[:ROW]]``: the best rollout of the store or run, or the given row."""
     from .store import open_store
@@ -370,21 +392,18 @@ def _stored_throw(spec: str):
     row = rest[1] if len(rest) > 1 else None
     if not Path(path).exists():
         raise ConfigError(f"--from {spec!r}: no store at {path!r}", "write --from STORE[:RUN[:ROW]], e.g. --from runs.h5:1:0")
-    wanted = None if run is None else (f"run-{int(run):04d}" if run.isdigit() else run)
     with open_store(path) as store:
-        runs = [r.run_id for r in store.runs()]
-        if wanted is not None and wanted not in runs:
-            raise ConfigError(f"--from {spec!r}: {path!r} has no run {run!r}", f"use one of: {', '.join(runs)}")
-        rollouts = store.rollouts(run=wanted)
-    if not rollouts:
+        wanted = _named_run(store, path, run, f"--from {spec!r}: ")
+        rows = _stored_rows(store, wanted)
+    if not rows:
         raise ConfigError(f"--from {spec!r}: no rollouts stored there", "record rollouts first (bp learn --out FILE)")
     if row is not None:
-        if not row.isdigit() or int(row) >= len(rollouts):
-            raise ConfigError(f"--from {spec!r}: row {row!r} is not one of {wanted}'s rows 0-{len(rollouts) - 1}",
+        if not row.isdigit() or int(row) >= len(rows):
+            raise ConfigError(f"--from {spec!r}: row {row!r} is not one of {wanted}'s rows 0-{len(rows) - 1}",
                               "give a row number within the run")
-        return rollouts[int(row)], f"{path}, {wanted} row {row}"
-    best = max(range(len(rollouts)), key=lambda i: rollouts[i].reward)
-    return rollouts[best], f"{path}, the best throw {'of ' + wanted if wanted else 'stored'} (reward {rollouts[best].reward:.4f})"
+        return rows[int(row)][2], f"{path}, {wanted} row {row}"
+    best = _best_row(rows)[2]
+    return best, f"{path}, the best throw {'of ' + wanted if wanted else 'stored'} (reward {best.reward:.4f})"
 
 
 def _validate_cli_params(params: Any, n: int):
@@ -655,25 +674,22 @@ def store_best(path: str, run_id: str | None, cup: float | None, successes: bool
     """
     from .store import open_store
 
-    wanted = None if run_id is None else (f"run-{int(run_id):04d}" if run_id.isdigit() else run_id)
-    best = None
+    import numpy as np
+
+    from .store.reader import StoreReader
+
     with open_store(path) as store:
-        runs = store.runs()
-        if wanted is not None and wanted not in {r.run_id for r in runs}:
-            raise ConfigError(f"{path!r} has no run {run_id!r}", f"use one of: {', '.join(r.run_id for r in runs)}")
-        for info in runs:
-            if wanted is not None and info.run_id != wanted:
-                continue
-            for row, r in enumerate(store.rollouts(run=info.run_id, cup=cup)):
-                if successes and not (r.success and r.safe):
-                    continue
-                if best is None or r.reward > best[0].reward:
-                    best = (r, info.run_id, row)
+        rows = _stored_rows(store, _named_run(store, path, run_id))
+    # the row stays the rollout's row within its run (what bp throw --from STORE:RUN:ROW takes), whatever the filters;
+    # the cup is matched as the store's own cup filter matches it
+    at_cup = StoreReader._cup_mask(np.array([float(r.cup_position[1]) for _, _, r in rows]), cup)  # (n,)
+    rows = [row for row, keep in zip(rows, at_cup) if keep and (not successes or (row[2].success and row[2].safe))]
+    best = _best_row(rows) if rows else None
     if best is None:
         what = " safe successes" if successes else " rollouts"
         raise ConfigError(f"{path!r} holds no{what}" + (f" at the cup {cup:g} m" if cup is not None else "")
                           + (f" in {run_id}" if run_id else ""), "drop a filter, or record rollouts first")
-    r, rid, row = best
+    rid, row, r = best
     click.echo(json.dumps({"parameters": [float(x) for x in r.parameters], "cup": float(r.cup_position[1]),
                            "reward": float(r.reward), "success": bool(r.success and r.safe), "d2": float(r.d2),
                            "store": str(path), "run": rid, "row": row}))

@@ -457,3 +457,25 @@ def test_bp_throw_from_a_store_replays_a_stored_row_or_the_best_throw():
     assert_user_error(CliRunner().invoke(cli, ["throw", "--from", f"{store}:2:999"]), "row '999'", "rows 0-49")
     assert_user_error(CliRunner().invoke(cli, ["throw", "--from", "nope.h5:1"]), "no store at 'nope.h5'")
     assert_user_error(CliRunner().invoke(cli, ["throw", "--from", str(store), "--init-seed", "1"]), "--from goes without")
+
+
+@pytest.mark.drake
+def test_store_best_at_one_cup_of_a_shifting_run_gives_the_row_within_the_run(tmp_path):
+    """With --cup, the row was counted among that cup's rollouts, not within the run: --from RUN:ROW missed it."""
+    pytest.importorskip("pydrake")
+    out = tmp_path / "shift.h5"
+    learned = CliRunner().invoke(cli, ["learn", "--plugin", "power", "--set", "n_samples=2", "--scenario", "shifting",
+                                       "--scenario-set", "every=2", "--rollouts", "8", "--out", str(out), "--quiet"])
+    assert learned.exit_code == 0, learned.output
+    from beerpong_core.store import open_store
+
+    with open_store(out) as s:
+        rollouts = s.rollouts()
+    last_cup = float(rollouts[-1].cup_position[1])
+    result = CliRunner().invoke(cli, ["store", "best", str(out), "--cup", str(last_cup)])
+    assert result.exit_code == 0, result.output
+    best = json.loads(result.stdout)
+    assert best["row"] in (6, 7)  # the last block of two, by its row within the run
+    assert rollouts[best["row"]].reward == best["reward"] and rollouts[best["row"]].cup_position[1] == last_cup
+    replay = CliRunner().invoke(cli, ["throw", "--from", f"{out}:{best['run']}:{best['row']}", "--json"])
+    assert json.loads(replay.stdout)["reward"] == best["reward"]
