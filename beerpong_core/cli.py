@@ -594,12 +594,6 @@ def _eta(times: list[float], total: int) -> str | None:
     return f"{int(left) // 60}m{int(left) % 60:02d}s" if left >= 60 else f"{left:.0f}s"
 
 
-def _make_out_directory(out_path: Path) -> None:
-    from .experiment import make_out_directory
-
-    make_out_directory(out_path)
-
-
 def _run_state(run) -> str:
     if run.closed:
         return "closed"

@@ -74,9 +74,7 @@ def run_trial(trial: Trial, simulator: str = "drake") -> dict[str, Any]:
     recorder = _Recorder()
     run_learning(exp.simulator_, exp.learner_, exp.scenario_, n_rollouts=trial.n_rollouts, n_updates=trial.n_updates,
                  writer=recorder)
-    metadata = exp.metadata()
-    metadata["scenario"] = trial.kind
-    return {"trial": trial, "rows": recorder.rows, "metadata": metadata, "seconds": time.perf_counter() - t0}
+    return {"trial": trial, "rows": recorder.rows, "metadata": exp.metadata(), "seconds": time.perf_counter() - t0}
 
 
 def stored_trials(store_path: Path) -> dict[str, str]:
@@ -88,10 +86,9 @@ def stored_trials(store_path: Path) -> dict[str, str]:
     done = {}
     with open_store(store_path) as store:
         for run in store.runs():
-            bench = (run.metadata.get("extra") or {}).get("bench") or {}
-            key = bench.get("trial", {}).get("kind"), bench.get("trial", {}).get("learner"), bench.get("trial", {}).get("index")
-            if run.closed and None not in key:
-                done[f"{key[0]}/{key[1]}/{key[2]}"] = run.run_id
+            bench = (run.metadata.get("extra") or {}).get("bench")
+            if run.closed and bench:
+                done[Trial.from_dict(bench["trial"]).key] = run.run_id
     return done
 
 
@@ -126,12 +123,6 @@ class BenchProgress:
         return (time.perf_counter() - self.started) / ran * left
 
 
-def _cluster(workers: int, scheduler: str | None):
-    from ..executors import dask_client
-
-    return dask_client(workers, scheduler)
-
-
 def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | None = None, resume: bool = False,
               on_trial: Callable[[BenchProgress, Trial, dict | None], None] | None = None) -> BenchProgress:
     """Run every trial of ``spec`` not yet in ``out/rollouts.h5``; returns the progress record at the end."""
@@ -162,7 +153,9 @@ def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | 
         on_trial(progress, None, None)
     if not pending:
         return progress
-    client, cluster = _cluster(workers, scheduler)
+    from ..executors import dask_client
+
+    client, cluster = dask_client(workers, scheduler)
     try:
         from distributed import as_completed
 
