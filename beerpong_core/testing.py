@@ -85,6 +85,28 @@ def _resolve(obj: Any) -> Any:
     return obj.resolve() if isinstance(obj, Lazy) else obj
 
 
+def _is_factory(obj: Any, member: str) -> bool:
+    """Whether ``obj`` makes the plugin (a class, or a callable without the plugin's ``member``) or is it."""
+    return isinstance(obj, type) or (callable(obj) and not hasattr(obj, member))
+
+
+def _check_members(obj: Any, members: tuple[str, ...], protocol: type) -> None:
+    """The protocol's members are there, and ``name`` is a non-empty str."""
+    missing = [m for m in members if not hasattr(obj, m)]
+    if missing:
+        _fail(f"missing {protocol.__name__} members {missing} (see beerpong_core.protocols.{protocol.__name__})")
+    assert isinstance(obj, protocol)
+    if not (isinstance(obj.name, str) and obj.name):
+        _fail(f"name must be a non-empty str, got {obj.name!r}")
+
+
+def _check_config(obj: Any) -> None:
+    try:
+        json.dumps(obj.config())
+    except TypeError as exc:
+        _fail(f"config() is not JSON-serialisable: {exc}")
+
+
 # ====================================================================== simulator
 def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str | None = None) -> list[Check]:
     """The Simulator contract, as named checks; ``sim`` is a simulator or a zero-argument factory of one."""
@@ -93,24 +115,15 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
     def get() -> Any:
         if "sim" not in state:
             obj = _resolve(sim)
-            state["sim"] = obj() if (callable(obj) and not hasattr(obj, "simulate")) or isinstance(obj, type) else obj
+            state["sim"] = obj() if _is_factory(obj, "simulate") else obj
         return state["sim"]
 
     def members() -> None:
-        s = get()
-        missing = [m for m in ("name", "n_params", "cup_range", "default_cup", "cup_position", "simulate", "config",
-                               "initial_parameters", "parameter_bounds") if not hasattr(s, m)]
-        if missing:
-            _fail(f"missing Simulator members {missing} (see beerpong_core.protocols.Simulator)")
-        assert isinstance(s, Simulator)
-        if not (isinstance(s.name, str) and s.name):
-            _fail(f"name must be a non-empty str, got {s.name!r}")
+        _check_members(get(), ("name", "n_params", "cup_range", "default_cup", "cup_position", "simulate", "config",
+                               "initial_parameters", "parameter_bounds"), Simulator)
 
     def config() -> None:
-        try:
-            json.dumps(get().config())
-        except TypeError as exc:
-            _fail(f"config() is not JSON-serialisable: {exc}")
+        _check_config(get())
 
     def cups() -> None:
         s = get()
@@ -208,7 +221,7 @@ def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7
     cup = float(np.mean(cup_range)) if cup is None else cup
     state: dict[str, Any] = {}
     target = _resolve(scenario)
-    is_factory = callable(target) and not hasattr(target, "cup_distance") or isinstance(target, type)
+    is_factory = _is_factory(target, "cup_distance")
 
     def get(seed: int = 0) -> Any:
         if not is_factory:
@@ -221,13 +234,7 @@ def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7
         return state[seed]
 
     def members() -> None:
-        s = get()
-        missing = [m for m in ("name", "cup_distance", "config") if not hasattr(s, m)]
-        if missing:
-            _fail(f"missing Scenario members {missing} (see beerpong_core.protocols.Scenario)")
-        assert isinstance(s, Scenario)
-        if not (isinstance(s.name, str) and s.name):
-            _fail(f"name must be a non-empty str, got {getattr(s, 'name', None)!r}")
+        _check_members(get(), ("name", "cup_distance", "config"), Scenario)
 
     def options() -> None:
         declared = getattr(target, "options", {}) or {}
@@ -257,10 +264,7 @@ def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7
                     _fail(f"cup_distance({k}) = {d!r} m lies outside the simulator's cup range [{low}, {high}] m")
 
     def config() -> None:
-        try:
-            json.dumps(get().config())
-        except TypeError as exc:
-            _fail(f"config() is not JSON-serialisable: {exc}")
+        _check_config(get())
 
     label = label or getattr(target, "name", None) or type(target).__name__
     return [Check("scenario", str(label), f.__name__, f) for f in (members, options, pure, in_range, config)]
