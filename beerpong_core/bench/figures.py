@@ -41,30 +41,15 @@ def write_figures(summary: dict[str, Any], out: Path, every: int | None = None) 
     paths = []
     if summary["kind"] == "static":
         fig, ax = plt.subplots(figsize=(7, 4.2))
-        for name, s in learners.items():
-            k = np.arange(1, s["rollouts"] + 1)
-            ax.plot(k, s["reward_mean"], color=colours[name], label=f"{name} ({s['trials_done']} trials)")
-            ax.fill_between(k, s["reward_q25"], s["reward_q75"], color=colours[name], alpha=0.18, linewidth=0)
-        ax.set_xscale("log")
-        ax.set_xlabel("rollouts")
-        ax.set_ylabel("reward (mean; band: 25-75 %)")
-        ax.set_ylim(0, 1.02)
-        ax.set_title("Static cup: reward against rollouts (paper, figure 5)")
-        ax.legend(loc="lower right")
-        ax.grid(alpha=0.3)
+        _reward_curves(ax, learners, colours)
+        _finish_axes(ax, "reward (mean; band: 25-75 %)", "Static cup: reward against rollouts (paper, figure 5)")
         paths.append(_save(fig, out / "fig5_reward.png", plt))
 
         fig, ax = plt.subplots(figsize=(7, 4.2))
         for name, s in learners.items():
             k = np.arange(1, s["rollouts"] + 1)
             ax.step(k, s["success_fraction"], where="post", color=colours[name], label=name)
-        ax.set_xscale("log")
-        ax.set_xlabel("rollouts")
-        ax.set_ylabel("fraction of trials with a success")
-        ax.set_ylim(0, 1.02)
-        ax.set_title("Static cup: trials that have succeeded by rollout k")
-        ax.legend(loc="lower right")
-        ax.grid(alpha=0.3)
+        _finish_axes(ax, "fraction of trials with a success", "Static cup: trials that have succeeded by rollout k")
         paths.append(_save(fig, out / "fig5_success.png", plt))
 
         fig, ax = plt.subplots(figsize=(7, 3.6))
@@ -85,13 +70,10 @@ def write_figures(summary: dict[str, Any], out: Path, every: int | None = None) 
         paths.append(_save(fig, out / "fig5_first_success.png", plt))
     else:
         fig, (ax, bar) = plt.subplots(1, 2, figsize=(10, 4), gridspec_kw={"width_ratios": [3, 1]})
-        for name, s in learners.items():
-            k = np.arange(1, s["rollouts"] + 1)
-            ax.plot(k, s["reward_mean"], color=colours[name], label=f"{name} ({s['trials_done']} trials)")
-            ax.fill_between(k, s["reward_q25"], s["reward_q75"], color=colours[name], alpha=0.18, linewidth=0)
-            if every:
-                for m in range(every, s["rollouts"], every):
-                    ax.axvline(m + 0.5, color="grey", linewidth=0.6, alpha=0.5)
+        _reward_curves(ax, learners, colours)
+        if every and learners:
+            for m in range(every, max(s["rollouts"] for s in learners.values()), every):
+                ax.axvline(m + 0.5, color="grey", linewidth=0.6, alpha=0.5)
         ax.set_xlabel("rollout (grey: the cup moves)")
         ax.set_ylabel("reward (mean; band: 25-75 %)")
         ax.set_ylim(0, 1.02)
@@ -106,6 +88,25 @@ def write_figures(summary: dict[str, Any], out: Path, every: int | None = None) 
         bar.set_ylabel("first throw after a move: success rate")
         paths.append(_save(fig, out / "fig6_shifting.png", plt))
     return paths
+
+
+def _reward_curves(ax, learners: dict[str, Any], colours: dict[str, str]) -> None:
+    """Each learner's mean reward per rollout with its interquartile band."""
+    for name, s in learners.items():
+        k = np.arange(1, s["rollouts"] + 1)
+        ax.plot(k, s["reward_mean"], color=colours[name], label=f"{name} ({s['trials_done']} trials)")
+        ax.fill_between(k, s["reward_q25"], s["reward_q75"], color=colours[name], alpha=0.18, linewidth=0)
+
+
+def _finish_axes(ax, ylabel: str, title: str) -> None:
+    """The static figures' common axes: rollouts on a log scale, a 0-1 quantity, legend and grid."""
+    ax.set_xscale("log")
+    ax.set_xlabel("rollouts")
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title)
+    ax.legend(loc="lower right")
+    ax.grid(alpha=0.3)
 
 
 def _save(fig, path: Path, plt) -> Path:
