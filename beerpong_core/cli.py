@@ -378,8 +378,6 @@ def _best_row(rows: list[tuple[str, int, Any]]) -> tuple[str, int, Any]:
 
 def _stored_throw(spec: str):
     """``(rollout, label)`` for ``STORE[:RUN[:ROW]]``: the best rollout of the store or run, or the given row."""
-    from .store import open_store
-
     path, rest = spec, []
     if not Path(spec).exists():
         path = spec.split(":", 1)[0]
@@ -392,18 +390,49 @@ def _stored_throw(spec: str):
     row = rest[1] if len(rest) > 1 else None
     if not Path(path).exists():
         raise ConfigError(f"--from {spec!r}: no store at {path!r}", "write --from STORE[:RUN[:ROW]], e.g. --from runs.h5:1:0")
+    rollout, label, _ = stored_rollout(path, run, row, f"--from {spec!r}: ")
+    return rollout, label
+
+
+def stored_rollout(path: str, run: str | None, row: str | None, what: str = "") -> tuple[Any, str, dict]:
+    """``(rollout, label, run metadata)``: row ``row`` of ``run``, or the best rollout of the run (or store)."""
+    from .store import open_store
+
     with open_store(path) as store:
-        wanted = _named_run(store, path, run, f"--from {spec!r}: ")
+        wanted = _named_run(store, path, run, what)
         rows = _stored_rows(store, wanted)
+        metadata = {info.run_id: dict(info.metadata) for info in store.runs()}
     if not rows:
-        raise ConfigError(f"--from {spec!r}: no rollouts stored there", "record rollouts first (bp learn --out FILE)")
+        raise ConfigError(f"{what}{path!r} holds no rollouts" + (f" in {wanted}" if wanted else ""),
+                          "record rollouts first (bp learn --out FILE)")
     if row is not None:
-        if not row.isdigit() or int(row) >= len(rows):
-            raise ConfigError(f"--from {spec!r}: row {row!r} is not one of {wanted}'s rows 0-{len(rows) - 1}",
-                              "give a row number within the run")
-        return rows[int(row)][2], f"{path}, {wanted} row {row}"
-    best = _best_row(rows)[2]
-    return best, f"{path}, the best throw {'of ' + wanted if wanted else 'stored'} (reward {best.reward:.4f})"
+        if not str(row).isdigit() or int(row) >= len(rows):
+            raise ConfigError(f"{what}row {row!r} is not one of {wanted or 'the store'}'s rows 0-{len(rows) - 1}",
+                              "give a row number within the run" if wanted else "name a run too (--run)")
+        rid, _, rollout = rows[int(row)]
+        return rollout, f"{path}, {rid} row {row}", metadata[rid]
+    rid, best_row, best = _best_row(rows)
+    return best, f"{path}, {rid} row {best_row}, the best throw {'of ' + wanted if wanted else 'stored'} " \
+                 f"(reward {best.reward:.4f})", metadata[rid]
+
+
+def simulator_of_run(metadata: dict):
+    """The simulator a stored run was recorded with, rebuilt from its stored configuration."""
+    from .store.layout import config_hash
+
+    name = str(metadata.get("simulator", "drake"))
+    entry = _registry().get("simulators", name)
+    config = metadata.get("simulator_config") or {}
+    try:
+        sim = entry.factory(**config)
+    except (TypeError, ValueError, BeerpongError) as exc:
+        raise ConfigError(f"simulator {name!r} cannot be rebuilt from the run's stored configuration: {exc}",
+                          "install the simulator version the run was recorded with (bp store info names it)") from None
+    stored = metadata.get("simulator_config_hash")
+    if stored and config_hash(sim.config()) != stored:
+        click.echo(f"warning: simulator {name!r} rebuilt from the stored configuration hashes "
+                   f"{config_hash(sim.config())}, the run {stored}: this version of it differs", err=True)
+    return sim
 
 
 def _validate_cli_params(params: Any, n: int):
@@ -702,6 +731,9 @@ def store_repair(path: str) -> None:
 from .bench.cli import bench_group  # noqa: E402  (click only: the bench machinery loads inside its commands)
 
 cli.add_command(bench_group)
+from .cli_views import plot_cmd, replay_cmd  # noqa: E402  (they register themselves on cli)
+
+__all__ = ["cli", "main", "plot_cmd", "replay_cmd"]
 
 
 # ------------------------------------------------------------------------------- main

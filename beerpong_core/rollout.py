@@ -190,6 +190,25 @@ class Rollout:
 
     __hash__ = None  # type: ignore[assignment]
 
+    def differences(self, other: "Rollout", ignore: tuple[str, ...] = ("ball_trajectory",)) -> list[str]:
+        """The fields in which ``other`` differs from this record, as ``"name: this -> other"`` lines.
+
+        Compared as ``==`` compares them (NaN equals NaN, arrays elementwise);
+        ``ignore`` names fields left out (by default the trajectory, which a
+        store keeps only when asked).  Empty: the records are the same.
+        """
+        out = []
+        for f in dataclasses.fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if f.name in ignore or _same(a, b):
+                continue
+            if f.name == "bounces":
+                a, b = [f"{x.body}@{x.position[1]:.6g}" for x in a], [f"{x.body}@{x.position[1]:.6g}" for x in b]
+            elif isinstance(a, np.ndarray):
+                a, b = np.round(a, 9).tolist(), np.round(np.asarray(b), 9).tolist()
+            out.append(f"{f.name}: {a!r} -> {b!r}")
+        return out
+
     def replace(self, **changes: Any) -> "Rollout":
         return dataclasses.replace(self, **changes)
 

@@ -23,9 +23,11 @@ def __getattr__(name: str) -> Any:
 
 
 def _make(**config: Any):
+    from .config import DrakeSimConfig
     from .simulator import DrakeWamSimulator
 
-    return DrakeWamSimulator(**config)
+    # a stored run's simulator_config (DrakeWamSimulator.config()) builds the same simulator again
+    return DrakeWamSimulator(DrakeSimConfig.from_dict(config)) if config else DrakeWamSimulator()
 
 
 @hookimpl

@@ -82,6 +82,7 @@ class ArmResult:
     rack_acceleration: np.ndarray  # (n_steps, 3) holder acceleration up to and including release
     torque_ratio: np.ndarray  # (3,) peak |commanded torque| / limit of each active joint, up to release
     saturated_time: float  # s during which any active joint's commanded torque exceeded its limit
+    joint_positions: np.ndarray | None = None  # (n_steps, 3) simulated active joint angles at t = k h, to release
 
     @property
     def torque_saturated(self) -> bool:
@@ -202,10 +203,13 @@ class ArmPhase:
             if hit.size:
                 k = int(hit[0])
                 x = x0 if k == 0 else np.array(data[:, k - 1])
-                return self._released(k, k * h, x, acc[: k + 1], torque_log)
+                result = self._released(k, k * h, x, acc[: k + 1], torque_log)
+                result.joint_positions = np.vstack([q_d[:1], data[:n, :k].T])
+                return result
             if t_next >= t_end - 1e-12:
                 nan3 = np.full(3, np.nan)
-                return ArmResult(False, -1, float("nan"), nan3, nan3, nan3, acc, *self._torque_use(torque_log, len(acc)))
+                return ArmResult(False, -1, float("nan"), nan3, nan3, nan3, acc, *self._torque_use(torque_log, len(acc)),
+                                 joint_positions=np.vstack([q_d[:1], data[:n].T]))
 
     def _torque_use(self, torque_log, n: int) -> tuple[np.ndarray, float]:
         """``(peak ratio (3,), saturated time)`` of the commanded torques of the first ``n`` control steps."""

@@ -45,12 +45,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Box, Cylinder, ProximityProperties, Sphere
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, ProximityProperties
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, ContactModel
-from pydrake.multibody.tree import FixedOffsetFrame, PrismaticJoint, SpatialInertia, UnitInertia
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator as DrakeSimulator
 from pydrake.systems.framework import DiagramBuilder
 
@@ -61,6 +60,7 @@ from .arm_phase import GRAVITY
 from .config import DrakeSimConfig, SurfaceConfig
 from .contact import damping_for
 from .contact_force import BallContactForce, Material
+from .scene_model import add_scene
 
 __all__ = ["BallPhase", "BallResult"]
 
@@ -97,9 +97,9 @@ class BallPhase:
         self.plant, self.scene_graph = plant, scene_graph
         self._geometry_body: dict = {}  # GeometryId -> body name of every surface
         self._materials: dict = {}  # GeometryId -> Material
-        self._add_ball()
-        self._add_table_and_floor()
-        self._add_cup()
+        scene = add_scene(plant, config, self._register)
+        self.ball, self._ball_geometry = scene.ball, scene.ball_geometry
+        self.cup_body, self.cup_joint = scene.cup_body, scene.cup_joint
         plant.Finalize()
         # Drake computes no contact at all: the force element below applies the ball's (the cup, a body on its
         # slider, must not touch the table or the floor either)
@@ -131,74 +131,6 @@ class BallPhase:
                                         damping_for(surface.restitution, cfg.contact_stiffness, cfg.ball_mass),
                                         surface.friction)
         return gid
-
-    def _add_ball(self) -> None:
-        cfg, plant = self.config, self.plant
-        inertia = SpatialInertia(cfg.ball_mass, np.zeros(3), UnitInertia.HollowSphere(cfg.ball_radius))
-        self.ball = plant.AddRigidBody("ball", inertia)
-        gid = plant.RegisterCollisionGeometry(self.ball, RigidTransform(), Sphere(cfg.ball_radius), "ball",
-                                              ProximityProperties())
-        plant.RegisterVisualGeometry(self.ball, RigidTransform(), Sphere(cfg.ball_radius), "ball_visual",
-                                     np.array([1.0, 0.55, 0.1, 1.0]))
-        self._ball_geometry = gid
-
-    def _add_table_and_floor(self) -> None:
-        cfg, plant = self.config, self.plant
-        world = plant.world_body()
-        sx, sy = cfg.table_size
-        box = Box(sx, sy, cfg.table_thickness)
-        pose = RigidTransform([0.0, cfg.table_center_y, cfg.table_top - cfg.table_thickness / 2])
-        self._register(world, pose, box, "table", cfg.table, "table")
-        plant.RegisterVisualGeometry(world, pose, box, "table_visual", np.array([0.55, 0.35, 0.2, 1.0]))
-        self._register(world, RigidTransform([0.0, 0.0, -0.5]), Box(20.0, 20.0, 1.0), "floor", cfg.floor, "floor")
-
-    def _add_cup(self) -> None:
-        cfg, plant = self.config, self.plant
-        cup_body = plant.AddRigidBody("cup", SpatialInertia(1000.0, np.zeros(3), UnitInertia.SolidSphere(0.05)))
-        self.cup_body = cup_body
-        # cup frame: origin at the centre of the inner bottom surface
-        base = RigidTransform([0.0, 0.0, cfg.table_top + cfg.cup_bottom_thickness])
-        base_frame = plant.AddFrame(FixedOffsetFrame("cup_base", plant.world_frame(), base))
-        self.cup_joint = plant.AddJoint(PrismaticJoint("cup_slider", base_frame, cup_body.body_frame(), [0.0, 1.0, 0.0]))
-        colour = np.array([0.85, 0.1, 0.1, 1.0])
-        bottom = Cylinder(cfg.cup_bottom_radius + cfg.cup_wall_thickness, cfg.cup_bottom_thickness)
-        pose = RigidTransform([0.0, 0.0, -cfg.cup_bottom_thickness / 2])
-        self._register(cup_body, pose, bottom, "cup_bottom", cfg.cup, "cup_bottom")
-        plant.RegisterVisualGeometry(cup_body, pose, bottom, "cup_bottom_visual", colour)
-        rb, rt, h, t = cfg.cup_bottom_radius, cfg.cup_top_radius, cfg.cup_height, cfg.cup_wall_thickness
-        n = cfg.cup_segments
-        tilt = math.atan2(rt - rb, h)
-        slant = math.hypot(h, rt - rb)
-        r_mid = 0.5 * (rb + rt)
-        width = 2.0 * math.pi * (r_mid + t) / n * 1.05
-        panel = Box(t, width, slant)
-        for k in range(n):
-            phi = 2.0 * math.pi * k / n
-            # panel frame: x radial (outward), y tangential, z along the slant
-            rot = RotationMatrix.MakeZRotation(phi) @ RotationMatrix.MakeYRotation(tilt)
-            centre = np.array([math.cos(phi), math.sin(phi), 0.0]) * (r_mid + t / 2 / math.cos(tilt)) + [0, 0, h / 2]
-            pose = RigidTransform(rot, centre)
-            self._register(cup_body, pose, panel, f"cup_wall_{k}", cfg.cup, "cup_wall")
-            plant.RegisterVisualGeometry(cup_body, pose, panel, f"cup_wall_visual_{k}", colour)
-        if cfg.cup_liquid_depth > 0.0:
-            self._add_liquid(cup_body)
-
-    def _add_liquid(self, cup_body) -> None:
-        """The liquid: a cylinder filling the cup to ``cup_liquid_depth``, whose top is the surface.
-
-        A contact surface, not a fluid: a ball hitting it keeps a few per cent
-        of its normal speed (``config.liquid``) and its friction stops the
-        ball sliding.  See docs/scene.md ("Liquid") for why and what it leaves
-        out.
-        """
-        cfg, plant = self.config, self.plant
-        depth = cfg.cup_liquid_depth
-        # the cup's bottom radius: a cylinder as wide as the wall at the surface would poke out through the
-        # cone's wall below it; the ring left at the surface (6 mm at 4 cm depth) is far narrower than the ball
-        pose = RigidTransform([0.0, 0.0, depth / 2])
-        shape = Cylinder(cfg.cup_bottom_radius, depth)
-        self._register(cup_body, pose, shape, "cup_liquid", cfg.liquid, "cup_liquid")
-        plant.RegisterVisualGeometry(cup_body, pose, shape, "cup_liquid_visual", np.array([0.95, 0.75, 0.2, 0.8]))
 
     # ------------------------------------------------------------------ zones
     def _in_zone(self, p: np.ndarray, cup_position: np.ndarray) -> np.ndarray:

@@ -28,6 +28,7 @@ inputs give bit-identical rollouts, in one process or across processes.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -43,7 +44,16 @@ from .ball_phase import BallPhase
 from .config import DrakeSimConfig
 from .wam_model import JOINT_LOWER, JOINT_UPPER, VELOCITY_LIMITS
 
-__all__ = ["DrakeWamSimulator"]
+__all__ = ["DrakeWamSimulator", "Motion"]
+
+
+@dataclass(frozen=True)
+class Motion:
+    """What a replay draws besides the rollout: the desired and the simulated arm motion."""
+
+    t: np.ndarray  # (n,) control times, s
+    q_desired: np.ndarray  # (n, 3) desired active joint angles (clipped to the limits), rad
+    q_simulated: np.ndarray  # (k, 3) simulated active joint angles at t[:k], up to release (or the arm's stop)
 
 
 class DrakeWamSimulator:
@@ -169,6 +179,24 @@ class DrakeWamSimulator:
         return float(last) + 0.1
 
     def simulate(self, params: np.ndarray, cup_position: np.ndarray, *, record_trajectory: bool = False) -> Rollout:
+        return self._simulate(params, cup_position, record_trajectory)[0]
+
+    def animation_html(self, params: np.ndarray, cup_position: np.ndarray, *, fps: float = 50.0) -> tuple[Rollout, str]:
+        """``(rollout, html)``: the throw simulated (with its ball trajectory) and a self-contained HTML page.
+
+        The page is Drake's Meshcat recording of the arm, holder, ball, table
+        and cup (``Meshcat.StaticHtml``); it plays offline in a browser.  The
+        arm is drawn as simulated up to release and on its desired trajectory
+        after it (the arm phase stops at release: nothing after it acts on
+        the ball).
+        """
+        from .replay import record_html
+
+        rollout, motion = self._simulate(params, cup_position, True)
+        return rollout, record_html(self._config, rollout, motion, fps=fps)
+
+    def _simulate(self, params: Any, cup_position: Any, record_trajectory: bool) -> tuple[Rollout, "Motion | None"]:
+        """The rollout and, for a throw that was simulated, its :class:`Motion`."""
         cup_position = np.asarray(cup_position, dtype=float)
         if cup_position.shape != (3,) or not np.all(np.isfinite(cup_position)):
             raise ConfigError(f"cup_position must be 3 finite numbers, got {cup_position!r}",
@@ -177,24 +205,25 @@ class DrakeWamSimulator:
             p = self.policy.validate(params)
         except ConfigError:
             return Rollout(parameters=_as_stored_parameters(params, self.n_params), cup_position=cup_position,
-                           reward=0.0, status="invalid_parameters")
+                           reward=0.0, status="invalid_parameters"), None
         c = self._config
         t, q_d, v_d, a_d, flags = self.desired_trajectory(p)
         status = "joint_limit" if flags else "ok"
         try:
             arm = self.arm.run(t, q_d, v_d, a_d, t_stop=self.settle_time(t, v_d, a_d))
         except RuntimeError:
-            return Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="solver_failed", flags=flags)
+            return Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="solver_failed", flags=flags), None
+        motion = Motion(t, q_d, arm.joint_positions)
         torque = {"peak_torque_ratio": float(np.max(arm.torque_ratio)), "saturated_time": arm.saturated_time}
         if arm.torque_saturated:
             flags = flags + ("torque_saturated",)
             if c.torque_limit_mode == "fail":  # a real controller faults: the throw stops, nothing is released
                 return Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="joint_limit",
-                               flags=flags, end_time=c.episode_duration, **torque)
+                               flags=flags, end_time=c.episode_duration, **torque), motion
         if not arm.released:
             return Rollout(parameters=p, cup_position=cup_position, reward=0.0,
                            status="no_release" if status == "ok" else status, flags=flags,
-                           end_time=c.episode_duration, **torque)
+                           end_time=c.episode_duration, **torque), motion
         ball = self.ball.run(arm.release_time, arm.position, arm.velocity, arm.angular_velocity,
                              cup_position, c.episode_duration)
         if ball.solver_failed:
@@ -214,7 +243,7 @@ class DrakeWamSimulator:
             dist2_mid=terms.dist2_mid, dist2_top=terms.dist2_top, bounces=ball.bounces,
             release_time=arm.release_time, release_position=arm.position, release_velocity=arm.velocity,
             final_position=ball.final_position, end_time=ball.end_time, flags=flags, ball_trajectory=traj, **torque,
-        )
+        ), motion
 
 
 def _as_stored_parameters(params: Any, n: int) -> np.ndarray:

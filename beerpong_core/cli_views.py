@@ -1,0 +1,191 @@
+"""``bp replay`` and ``bp plot``: look at a throw and at a run.
+
+``bp replay`` re-simulates one throw (a stored rollout, or parameters from a
+file) with the simulator its run was recorded with, says whether the result
+equals the stored record, and draws it: ``--html`` a self-contained 3-D
+animation (for simulators with ``animation_html``, the Drake one: Meshcat),
+``--png`` a side view.  ``bp plot`` draws a run's learning curve, or
+(``--throws``) its throws.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .cli import (_named_run, _pick_throw, _stored_rows, _validate_cli_params, cli, load_parameters, make_simulator,
+                  simulator_of_run, stored_rollout)
+from .errors import ConfigError
+
+
+@cli.command("replay")
+@click.argument("store", required=False, type=click.Path(dir_okay=False))
+@click.option("--run", "run_id", default=None, help="The run (run-0002, or 2); default: the store's best throw's run.")
+@click.option("--rollout", "row", type=int, default=None, help="Row of the rollout within its run (0 = the first).")
+@click.option("--best", is_flag=True, help="The best throw of the run (or store); the default without --rollout.")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
+              help="Replay these parameters instead of a stored throw (a file bp throw --params takes).")
+@click.option("--cup", type=float, default=None,
+              help="Cup distance (m) for --params; default: the file's cup, else the simulator's default.")
+@click.option("--sim", "sim_name", default="drake", show_default=True, help="Simulator for --params.")
+@click.option("--html", "html_out", type=click.Path(dir_okay=False), default=None,
+              help="Write a self-contained 3-D animation (opens offline in a browser).")
+@click.option("--png", "png_out", type=click.Path(dir_okay=False), default=None,
+              help="Write a side view (y-z) of the ball's path, the table, the cup and every bounce.")
+@click.option("--json", "as_json", is_flag=True, help="Print the re-simulated record and the comparison as JSON.")
+def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: bool, params_file: str | None,
+               cup: float | None, sim_name: str, html_out: str | None, png_out: str | None, as_json: bool) -> None:
+    """Re-simulate one throw, compare it with the stored rollout, and draw it.
+
+    \b
+    Examples:
+      bp replay bp-runs/osp.h5 --html throw.html          the store's best throw, animated
+      bp replay datasets/run42.h5 --run 2 --rollout 45 --png throw.png
+      bp replay --params best.json --html throw.html      parameters from bp store best
+    """
+    stored = None
+    if store is not None:
+        if params_file is not None:
+            raise ConfigError("a STORE and --params both given", "replay a stored throw or a parameter file, not both")
+        if best and row is not None:
+            raise ConfigError("--best and --rollout both given", "use one of them")
+        if row is not None and run_id is None:
+            raise ConfigError("--rollout needs --run", "name the run too: --run 2 --rollout 45 (bp store info lists runs)")
+        stored, source, metadata = stored_rollout(store, run_id, None if row is None else str(row))
+        sim = simulator_of_run(metadata)
+        params = stored.parameters
+        cup_distance = float(stored.cup_position[1]) if cup is None else cup
+    elif params_file is not None:
+        if run_id is not None or row is not None or best:
+            raise ConfigError("--run, --rollout and --best select a stored throw", "give a STORE, or drop them")
+        sim = make_simulator(sim_name)
+        params, cup_distance, source = _file_throw(params_file, sim.n_params, cup)
+        cup_distance = sim.default_cup if cup_distance is None else cup_distance
+    else:
+        raise ConfigError("nothing to replay", "give a STORE (bp replay bp-runs/osp.h5) or --params FILE")
+    arr = _validate_cli_params(params, sim.n_params)
+    cup_position = sim.cup_position(cup_distance)
+    html = None
+    if html_out is not None:
+        animate = getattr(sim, "animation_html", None)
+        if animate is None:
+            raise ConfigError(f"simulator {getattr(sim, 'name', sim_name)!r} draws no animation (no animation_html)",
+                              "use --png for a side view, or the drake simulator")
+        rollout, html = _quiet_drake(animate, arr, cup_position)
+    else:
+        rollout = sim.simulate(arr, cup_position, record_trajectory=True)
+    differences = None
+    if stored is not None and cup is None:
+        differences = stored.differences(rollout)
+    written = []
+    if html is not None:
+        Path(html_out).parent.mkdir(parents=True, exist_ok=True)
+        Path(html_out).write_text(html, encoding="utf-8")
+        written.append(html_out)
+    if png_out is not None:
+        from . import plots
+        from .task import task_of
+
+        title = (f"{source}\nreward {rollout.reward:.3f}, d2 {rollout.d2:.3f} m, cup {cup_distance:g} m, "
+                 f"{len(rollout.bounces)} bounces, {'success' if rollout.success else 'no success'}")
+        plots.save(plots.side_view([rollout], task_of(sim), title=title), png_out)
+        written.append(png_out)
+    if as_json:
+        click.echo(json.dumps({"source": source, "rollout": rollout.to_dict(), "same_as_stored": (
+            None if differences is None else not differences), "differences": differences, "written": written}))
+        return
+    click.echo(f"throw         {source}")
+    click.echo(rollout.summary())
+    if stored is not None and cup is not None:
+        click.echo(f"compared      not compared: replayed at the cup {cup:g} m, stored at {stored.cup_position[1]:g} m")
+    elif differences is not None:
+        click.echo("compared      the same as the stored rollout, field for field" if not differences else
+                   "compared      differs from the stored rollout (stored -> replayed):\n"
+                   + "\n".join(f"                {d}" for d in differences))
+    for path in written:
+        click.echo(f"wrote         {path}")
+    if not written:
+        click.echo("(--html FILE for an animation, --png FILE for a side view)", err=True)
+
+
+def _file_throw(path: str, n_params: int, cup: float | None) -> tuple[Any, float | None, str]:
+    """``(parameters, cup or None, label)`` from a file ``bp throw --params`` takes."""
+    data = load_parameters(path, n_params)
+    if isinstance(data, dict) and "throws" in data:
+        params, file_cup, source = _pick_throw(data, path, cup)
+        return params, file_cup if cup is None else cup, source
+    if isinstance(data, dict):
+        file_cup = data.get("cup")
+        if cup is None and isinstance(file_cup, (int, float)) and not isinstance(file_cup, bool):
+            return data["parameters"], float(file_cup), f"{path} (its cup, {float(file_cup):g} m)"
+        return data["parameters"], cup, path
+    return data, cup, path
+
+
+def _quiet_drake(fn, *args):
+    """Call ``fn`` with Drake's INFO log lines (Meshcat's "listening at ...") held back."""
+    import logging
+
+    log = logging.getLogger("drake")
+    level = log.level
+    log.setLevel(logging.WARNING)
+    try:
+        return fn(*args)
+    finally:
+        log.setLevel(level)
+
+
+@cli.command("plot")
+@click.argument("store", type=click.Path(dir_okay=False))
+@click.option("--run", "run_id", default=None, help="The run (run-0002, or 2); default: the store's last run.")
+@click.option("-o", "--out", "out", type=click.Path(dir_okay=False), default=None,
+              help="PNG to write; default: STORE's name with the run and .png (next to the store).")
+@click.option("--throws", is_flag=True,
+              help="Overlay the run's throws in a side view instead (re-simulated when the store kept no paths).")
+@click.option("--max-throws", type=click.IntRange(min=1), default=200, show_default=True,
+              help="With --throws: at most this many, evenly spaced over the run.")
+def plot_cmd(store: str, run_id: str | None, out: str | None, throws: bool, max_throws: int) -> None:
+    """Plot a run: reward per rollout, best so far, successes, cup moves, and d2 against the cup.
+
+    \b
+    Examples:
+      bp plot bp-runs/osp.h5                       writes bp-runs/osp-run-0001.png
+      bp plot datasets/run42.h5 --run 3 --throws -o throws.png
+    """
+    import numpy as np
+
+    from . import plots
+    from .store import open_store
+
+    with open_store(store) as s:
+        runs = s.runs()
+        if not runs:
+            raise ConfigError(f"{store!r} holds no runs", "record rollouts first (bp learn --out FILE)")
+        wanted = _named_run(s, store, run_id) or runs[-1].run_id
+        info = next(r for r in runs if r.run_id == wanted)
+        rollouts = [r for _, _, r in _stored_rows(s, wanted)]
+    if not rollouts:
+        raise ConfigError(f"{wanted} of {store!r} holds no rollouts", "plot another run (bp store info lists them)")
+    m = info.metadata
+    title = f"{Path(store).name} {wanted}: {m.get('learner')}, {m.get('scenario')}, {len(rollouts)} rollouts"
+    out = out or str(Path(store).with_name(f"{Path(store).stem}-{wanted}{'-throws' if throws else ''}.png"))
+    if throws:
+        from .task import task_of
+
+        sim = simulator_of_run(dict(m))
+        pick = np.unique(np.linspace(0, len(rollouts) - 1, min(max_throws, len(rollouts))).round().astype(int))
+        chosen = [rollouts[i] for i in pick]
+        missing = [r for r in chosen if r.ball_trajectory is None]
+        if missing:
+            click.echo(f"re-simulating {len(missing)} throws for their paths...", err=True)
+        drawn = [r if r.ball_trajectory is not None else
+                 sim.simulate(r.parameters, r.cup_position, record_trajectory=True) for r in chosen]
+        fig = plots.side_view(drawn, task_of(sim), title=title + (f" ({len(drawn)} drawn, colour: rollout order)"
+                                                                  if len(drawn) > 1 else ""))
+    else:
+        fig = plots.learning_curve(rollouts, title=title)
+    plots.save(fig, out)
+    click.echo(f"wrote {out}")

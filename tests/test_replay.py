@@ -1,0 +1,176 @@
+"""``bp replay`` and ``bp plot``: real stores, the real Drake simulator, real PNG and HTML files.
+
+The HTML animation is loaded in headless Chromium (Debian's ``chromium``,
+which ``.ci/run`` installs) and its screenshot must show the scene: the
+table's brown and the cup's red are drawn only when WebGL rendered it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from beerpong_core.cli import cli
+from beerpong_core.rollout import Rollout
+from beerpong_core.testing import assert_user_error
+
+pytestmark = pytest.mark.drake
+
+REPO = Path(__file__).resolve().parents[1]
+RUN42 = REPO / "datasets" / "run42.h5"
+
+
+def bp(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+def _png(path: Path) -> np.ndarray:
+    import matplotlib.image
+
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return matplotlib.image.imread(path)  # (h, w, 3 or 4) floats in [0, 1]
+
+
+@pytest.fixture(scope="module")
+def shifting_store(tmp_path_factory):
+    """A real PoWER run against a cup moved every 5 rollouts, stored through the experiment."""
+    pytest.importorskip("pydrake")
+    from beerpong_core.experiment import Experiment
+
+    path = tmp_path_factory.mktemp("replay") / "shift.h5"
+    Experiment(learner="power", scenario="shifting", scenario_settings={"every": 5}, seed=3).run(n_rollouts=12,
+                                                                                                out=str(path))
+    return path
+
+
+def test_replay_of_a_stored_rollout_equals_it_and_draws_it(tmp_path):
+    result = bp("replay", RUN42, "--run", 1, "--rollout", 28, "--png", tmp_path / "side.png", "--json")
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.output)
+    assert out["same_as_stored"] is True and out["differences"] == []
+    assert "run-0001 row 28" in out["source"]
+    replayed = Rollout.from_dict(out["rollout"])
+    assert replayed.ball_trajectory is not None and len(replayed.ball_trajectory) > 100
+    image = _png(tmp_path / "side.png")
+    assert image.shape[0] > 300 and image.shape[1] > 600
+    # the path is drawn in orange and the cup in red: both colours are in the picture
+    rgb = image[..., :3]
+    orange = (rgb[..., 0] > 0.9) & (rgb[..., 1] > 0.4) & (rgb[..., 1] < 0.65) & (rgb[..., 2] < 0.25)
+    red = (rgb[..., 0] > 0.7) & (rgb[..., 1] < 0.25) & (rgb[..., 2] < 0.25)
+    assert orange.sum() > 200 and red.sum() > 20
+
+
+def test_replay_at_another_cup_is_not_compared():
+    result = bp("replay", RUN42, "--run", 1, "--rollout", 28, "--cup", 3.0)
+    assert result.exit_code == 0, result.output
+    assert "not compared" in result.output and "3 m" in result.output
+
+
+def test_replay_says_what_differs_from_a_changed_record(tmp_path, drake_sim):
+    from beerpong_core.store import RolloutStore, open_store
+
+    with open_store(RUN42) as store:
+        info = store.runs()[1]
+        original = store.rollouts(run=info.run_id)[28]
+    forged = tmp_path / "forged.h5"
+    m = info.metadata
+    with RolloutStore.create_run(forged, learner="osp", learner_params={}, scenario="static", scenario_config={},
+                                 simulator=m["simulator"], simulator_config=m["simulator_config"], seed=0) as run:
+        run.append(original.replace(reward=0.5, success=False), iteration=0, sample=0)
+    result = bp("replay", forged)
+    assert result.exit_code == 0, result.output
+    assert "differs from the stored rollout" in result.output
+    assert "reward: 0.5 -> 0.96" in result.output and "success: False -> True" in result.output
+
+
+def test_replay_html_is_self_contained_and_renders_in_chromium(tmp_path):
+    page = tmp_path / "throw.html"
+    result = bp("replay", RUN42, "--best", "--html", page)
+    assert result.exit_code == 0, result.output
+    assert "Meshcat listening" not in result.output
+    html = page.read_text()
+    assert "<script src=" not in html  # the viewer is embedded: the page opens offline
+    assert "meshcat" in html.lower()
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is not installed: .ci/run installs Debian's chromium package")
+        pytest.skip("headless Chromium is not installed (apt-get install chromium)")
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                    "--window-size=1000,600", "--timeout=8000", f"--screenshot={shot}", page.as_uri()],
+                   check=True, capture_output=True, timeout=120)
+    rgb = _png(shot)[..., :3]
+    # the lit table is brown (r > g > b, far from the grey background); the cup is red
+    brown = (rgb[..., 0] - rgb[..., 2] > 0.25) & (rgb[..., 1] > rgb[..., 2]) & (rgb[..., 0] > rgb[..., 1])
+    red = (rgb[..., 0] > 0.6) & (rgb[..., 1] < 0.2) & (rgb[..., 2] < 0.2)
+    assert brown.mean() > 0.05, f"only {brown.mean():.1%} of the screenshot is table"
+    assert red.sum() > 10, "no cup in the screenshot"
+
+
+def test_replay_params_file_from_store_best(tmp_path):
+    best = bp("store", "best", RUN42, "--cup", 2.7)
+    assert best.exit_code == 0, best.output
+    (tmp_path / "best.json").write_text(best.output)
+    result = bp("replay", "--params", tmp_path / "best.json", "--png", tmp_path / "b.png")
+    assert result.exit_code == 0, result.output
+    assert "its cup, 2.7 m" in result.output and (tmp_path / "b.png").exists()
+    known = bp("replay", "--params", REPO / "datasets" / "known_good.json", "--json")
+    assert known.exit_code == 0, known.output
+
+
+def test_replay_user_errors(tmp_path, not_stores):
+    assert_user_error(bp("replay"), "nothing to replay", "--params")
+    assert_user_error(bp("replay", RUN42, "--rollout", 3), "--rollout needs --run")
+    assert_user_error(bp("replay", RUN42, "--run", 9), "no run '9'")
+    assert_user_error(bp("replay", RUN42, "--run", 1, "--rollout", 999), "not one of run-0001's rows 0-49")
+    assert_user_error(bp("replay", RUN42, "--params", tmp_path / "x.json"), "both given")
+    assert_user_error(bp("replay", "--params", tmp_path / "x.json"), "does not exist")
+    assert_user_error(bp("replay", "--run", 1, "--params", REPO / "datasets" / "known_good.json"), "select a stored")
+    for path, fragment in not_stores.values():
+        assert_user_error(bp("replay", path), fragment)
+        assert_user_error(bp("plot", path), fragment)
+
+
+def test_plot_learning_curve_of_a_shifting_run(shifting_store, tmp_path):
+    out = tmp_path / "curve.png"
+    result = bp("plot", shifting_store, "-o", out)
+    assert result.exit_code == 0, result.output
+    image = _png(out)
+    assert image.shape[1] >= 900
+    # default name next to the store
+    result = bp("plot", shifting_store, "--run", 0)
+    assert result.exit_code == 0, result.output
+    assert (shifting_store.parent / "shift-run-0000.png").exists()
+
+
+def test_plot_throws_resimulates_paths(shifting_store, tmp_path):
+    out = tmp_path / "throws.png"
+    result = bp("plot", shifting_store, "--throws", "--max-throws", 4, "-o", out)
+    assert result.exit_code == 0, result.output
+    assert "re-simulating 4 throws" in result.output
+    _png(out)
+
+
+def test_best_so_far_restarts_at_each_move():
+    from beerpong_core.plots import _best_so_far
+
+    reward = np.array([0.1, 0.5, 0.2, 0.3, 0.1, 0.9])
+    cup = np.array([2.0, 2.0, 2.0, 3.0, 3.0, 3.0])
+    assert _best_so_far(reward, cup).tolist() == [0.1, 0.5, 0.5, 0.3, 0.3, 0.9]
+
+
+def test_rollout_differences():
+    a = Rollout(parameters=np.zeros(15), cup_position=[0, 2.0, 0.8], reward=0.25)
+    assert a.differences(a.replace()) == []
+    assert a.differences(a.replace(reward=0.5, status="no_release")) == ["reward: 0.25 -> 0.5",
+                                                                          "status: 'ok' -> 'no_release'"]
+    assert a.differences(a.replace(ball_trajectory=np.zeros((2, 4)))) == []
+    assert a.differences(a.replace(ball_trajectory=np.zeros((2, 4))), ignore=()) != []
