@@ -718,6 +718,31 @@ def store_best(path: str, run_id: str | None, cup: float | None, successes: bool
                            "store": str(path), "run": rid, "row": row}))
 
 
+@store_group.command("export")
+@click.argument("path", type=click.Path(dir_okay=False))
+@click.option("--csv", "csv_out", type=click.Path(dir_okay=False), required=True,
+              help="CSV file to write: one row per rollout, every per-rollout field a column.")
+@click.option("--run", "run_id", default=None, help="Only this run (run-0001, or 1).")
+@click.option("--cup", type=float, default=None, help="Only rollouts thrown at this cup distance (m).")
+def store_export(path: str, csv_out: str, run_id: str | None, cup: float | None) -> None:
+    """Export a store's rollouts as CSV (columns: docs/store-format.md, "Reading").
+
+    \b
+    Examples:
+      bp store export datasets/run42.h5 --csv run42.csv
+      bp store export bp-runs/osp.h5 --run 0 --csv osp.csv
+    In Python: open_store(path).to_dataframe() gives the same table as a pandas DataFrame.
+    """
+    from .store import open_store
+    from .store.export import write_csv
+
+    if Path(csv_out).resolve() == Path(path).resolve():
+        raise ConfigError("--csv names the store itself", "give another file name for the CSV")
+    with open_store(path) as store:
+        n = write_csv(store, csv_out, run=_named_run(store, path, run_id), cup=cup)
+    click.echo(f"wrote {n} rollouts to {csv_out}")
+
+
 @store_group.command("repair")
 @click.argument("path", type=click.Path(dir_okay=False))
 def store_repair(path: str) -> None:

@@ -286,7 +286,8 @@ class Experiment:
                     simulator=self.simulator_name, simulator_config=dict(self.simulator_.config()),
                     seed=int(self.seed), n_params=int(self.simulator_.n_params),
                     extra={"warm_start": list(self.warm_start), "model": self.model,
-                           "workers": int(self.workers), "cup": self.cup_distance_})
+                           "workers": int(self.workers), "cup": self.cup_distance_,
+                           "parameter_names": list(self.task_.parameter_names or ())})
 
     # -------------------------------------------------------------------- run
     def run(self, n_rollouts: int | None = None, n_updates: int | None = None, *, out: str | os.PathLike | None = None,

@@ -309,12 +309,19 @@ class StoreReader:
     ) -> dict[str, np.ndarray]:
         """Columns of the matching rollouts (filters as :meth:`rollouts`), concatenated over runs.
 
-        Keys and shapes (N rollouts): ``parameters`` (N, P), ``cup_position``
-        (N, 3), ``reward``, ``d2`` (N,) float; ``success`` (N,) bool;
-        ``status`` (N,) str; ``run`` (N,) int (the number in the run id),
-        ``index`` (N,) int (row within its run), ``iteration``, ``sample`` (N,) int.
+        Keys and shapes (N rollouts): ``parameters`` (N, P), ``cup_position``,
+        ``release_position``, ``release_velocity``, ``final_position`` (N, 3);
+        ``reward``, ``d2``, ``delta``, ``dist2_bottom``, ``dist2_mid``,
+        ``dist2_top``, ``release_time``, ``end_time``, ``peak_torque_ratio``,
+        ``saturated_time`` (N,) float; ``n_bounces`` (N,) int; ``success``
+        (N,) bool; ``status`` (N,) str; ``run`` (N,) int (the number in the
+        run id), ``index`` (N,) int (row within its run), ``iteration``,
+        ``sample`` (N,) int.  Ragged fields (bounces, flags, trajectories)
+        come with :meth:`rollouts` or :meth:`table`.
         """
-        names = ["parameters", "cup_position", "reward", "d2", "success", "status", "iteration", "sample"]
+        names = ["parameters", "cup_position", "reward", "d2", "success", "status", "iteration", "sample",
+                 "delta", "dist2_bottom", "dist2_mid", "dist2_top", "n_bounces", "release_time", "release_position",
+                 "release_velocity", "final_position", "end_time", "peak_torque_ratio", "saturated_time"]
         parts: dict[str, list[np.ndarray]] = {k: [] for k in names + ["run", "index"]}
         n_params: set[int] = set()
         try:
@@ -343,14 +350,28 @@ class StoreReader:
             )
         p = n_params.pop() if n_params else N_PARAMS
         empty = {
-            "parameters": np.zeros((0, p)), "cup_position": np.zeros((0, 3)), "reward": np.zeros(0), "d2": np.zeros(0),
-            "success": np.zeros(0, dtype=bool), "status": np.zeros(0, dtype=object),
+            "parameters": np.zeros((0, p)), "success": np.zeros(0, dtype=bool), "status": np.zeros(0, dtype=object),
+            **{k: np.zeros((0, 3)) for k in ("cup_position", "release_position", "release_velocity", "final_position")},
+            **{k: np.zeros(0) for k in ("reward", "d2", "delta", "dist2_bottom", "dist2_mid", "dist2_top",
+                                        "release_time", "end_time", "peak_torque_ratio", "saturated_time")},
         }
         out: dict[str, np.ndarray] = {}
         for k, chunks in parts.items():
             out[k] = np.concatenate(chunks) if chunks else empty.get(k, np.zeros(0, dtype=np.int64))
         out["status"] = out["status"].astype(str)  # (N,) str
         return out
+
+    def table(self, run: RunSelector = None, learner: str | None = None, cup: CupSelector = None) -> dict[str, list]:
+        """One row per matching rollout, every per-rollout field a column: see :mod:`beerpong_core.store.export`."""
+        from .export import rollout_table
+
+        return rollout_table(self, run=run, learner=learner, cup=cup)
+
+    def to_dataframe(self, run: RunSelector = None, learner: str | None = None, cup: CupSelector = None):
+        """:meth:`table` as a pandas ``DataFrame`` (needs pandas: ``pip install pandas``)."""
+        from .export import to_dataframe
+
+        return to_dataframe(self, run=run, learner=learner, cup=cup)
 
     # ---------------------------------------------------------- lifetime
     def close(self) -> None:
