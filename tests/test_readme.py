@@ -55,3 +55,38 @@ def test_the_python_api_example_runs(tmp_path, monkeypatch):
     assert len(result.rollouts) == 30 and (tmp_path / "bp-runs" / "api.h5").is_file()
     assert result.best_params.shape == (15,) and 0.0 <= result.best_reward <= 1.0
     assert learner.n_updates_ == 20 and len(learner.history_) == 200
+
+
+def test_the_gymnasium_example_runs(capsys):
+    """The README's gymnasium block, executed as written (five one-step episodes on the Drake simulator)."""
+    pytest.importorskip("gymnasium")
+    pytest.importorskip("pydrake")
+    text = (ROOT / "README.md").read_text()
+    (code,) = [c for c in re.findall(r"```python\n(.+?)\n```", text, flags=re.S) if "gymnasium" in c]
+    exec(compile(code, "README.md", "exec"), {})
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 5 and all(line.startswith("cup ") and "reward" in line for line in lines)
+
+
+def test_every_bp_command_the_readme_shows_exists():
+    """Each ``bp ...`` line of the README's shell blocks names a command and options that command takes."""
+    from click.testing import CliRunner
+
+    from beerpong_core.cli import cli
+
+    text = (ROOT / "README.md").read_text()
+    lines = [line.split("#")[0].strip() for block in re.findall(r"```bash\n(.+?)\n```", text, flags=re.S)
+             for line in block.splitlines()]
+    commands = [part.strip() for line in lines for part in line.split("&&") if part.strip().startswith("bp ")]
+    assert len(commands) > 20
+    for command in commands:
+        words = command.replace(">", " > ").split(">")[0].split()[1:]
+        group = [w for w in words[:2] if not w.startswith("-")]
+        if group[:1] in (["store"], ["gp"], ["bench"]):
+            group = group[:2]
+        else:
+            group = group[:1]
+        result = CliRunner().invoke(cli, [*group, "--help"])
+        assert result.exit_code == 0, (command, result.output)
+        for option in (w.split("=")[0] for w in words if w.startswith("--")):
+            assert option in result.output, (command, option)
