@@ -78,7 +78,21 @@ class BpGroup(click.Group):
 
     def get_command(self, ctx: click.Context, name: str):
         self._load_plugin_commands()
-        return super().get_command(ctx, name)
+        command = super().get_command(ctx, name)
+        if command is not None:
+            _whole_summaries(command)
+        return command
+
+
+def _whole_summaries(command: click.Command) -> None:
+    """Give ``command`` and its subcommands the whole first sentence of their help as the summary that
+    ``--help`` lists (click otherwise cuts it to the terminal's width, mid-phrase, with "...")."""
+    if command.short_help is None and command.help:
+        first = " ".join(command.help.strip().split("\n\n")[0].split())
+        end = first.find(". ")
+        command.short_help = first if end < 0 else first[: end + 1]
+    for sub in getattr(command, "commands", {}).values():
+        _whole_summaries(sub)
 
 
 @click.group(cls=BpGroup, context_settings=CONTEXT)
@@ -89,7 +103,7 @@ def cli() -> None:
     \b
     Examples:
       bp throw                              one throw of the paper's initial policy
-      bp throw --init-seed 3 --cup 3.2      another initial policy, another cup
+      bp throw --seed 3 --cup 3.2           another initial policy, another cup
       bp throw --params theta.json --json   a given parameter vector, the whole record as JSON
       bp plugins                            every simulator, learner and scenario installed
       bp learn --plugin osp --cup 2.8       learn a throw (see bp learn --help)
@@ -286,37 +300,45 @@ def make_simulator(name: str, options: dict[str, Any] | None = None):
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
               help="File with the 15 parameters: a JSON list, {\"parameters\": [...]} (bp store best), "
                    "{\"throws\": [...]} (datasets/known_good.json, the entry for --cup), or numbers.")
-@click.option("--init-seed", type=int, default=None,
-              help="Use the paper's random initialisation with this seed (default 0 when --params is not given).")
+@click.option("--seed", "init_seed", type=int, default=None,
+              help="The paper's random initial policy with this seed: the one bp learn --seed starts from "
+                   "(default 0 when --params is not given).")
+@click.option("--init-seed", "old_init_seed", type=int, default=None, hidden=True,
+              help="Deprecated spelling of --seed.")
 @click.option("--cup", type=float, default=None, help="Cup distance from the robot (m); default: the simulator's.")
 @click.option("--sim", "sim_name", default="drake", show_default=True, help="Registered simulator to use.")
 @click.option("--trajectory", is_flag=True, help="Also record the sampled ball trajectory (in --json output).")
 @click.option("--json", "as_json", is_flag=True, help="Print the whole rollout record as JSON.")
 @click.option("--from", "from_store", default=None, metavar="STORE[:RUN[:ROW]]",
               help="A stored throw: the best of the store (or of RUN), or row ROW of RUN; at its cup unless --cup.")
-def throw_cmd(params_file: str | None, init_seed: int | None, cup: float | None, sim_name: str,
-              trajectory: bool, as_json: bool, from_store: str | None) -> None:
+def throw_cmd(params_file: str | None, init_seed: int | None, old_init_seed: int | None, cup: float | None,
+              sim_name: str, trajectory: bool, as_json: bool, from_store: str | None) -> None:
     """Simulate one throw and report release, bounces, d2, reward and success.
 
     \b
     Examples:
       bp throw
-      bp throw --init-seed 7 --cup 3.0
+      bp throw --seed 7 --cup 3.0
       bp throw --params theta.json --json > rollout.json
       bp throw --from bp-runs/osp.h5                 the best throw of a store, at its cup
       bp throw --from datasets/run42.h5:2:45         row 45 of run-0002
     """
     import numpy as np
 
+    if old_init_seed is not None:
+        click.echo("warning: --init-seed is deprecated; use --seed (the same seed bp learn --seed takes)", err=True)
+        if init_seed is not None:
+            raise ConfigError("--seed and --init-seed both given", "use --seed")
+        init_seed = old_init_seed
     if from_store is not None:
         if params_file is not None or init_seed is not None:
-            raise ConfigError("--from goes without --params and --init-seed", "use one of them")
+            raise ConfigError("--from goes without --params and --seed", "use one of them")
         stored = _stored_throw(from_store)
         params_file = None
         init_seed = None
 
     if params_file is not None and init_seed is not None:
-        raise ConfigError("--params and --init-seed both given", "use one of them")
+        raise ConfigError("--params and --seed both given", "use one of them")
     sim = make_simulator(sim_name)
     if from_store is not None:
         params, source = stored[0].parameters, stored[1]
@@ -481,7 +503,7 @@ def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_pa
 @click.option("--rollouts", "n_rollouts", type=int, default=None, help="Stop after N rollouts (default 100).")
 @click.option("--updates", "n_updates", type=int, default=None, help="Stop after N learner updates.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initial policy, the learner and the scenario.")
-@click.option("--out", type=click.Path(dir_okay=False), default=None,
+@click.option("-o", "--out", type=click.Path(dir_okay=False), default=None,
               help="HDF5 store for every rollout (appended to as a new run if it exists). Default: bp-runs/LEARNER-TIME.h5")
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE", help="Learner hyperparameter (repeatable).")
 @click.option("--warm-start", "warm", multiple=True, type=click.Path(dir_okay=False),
@@ -495,7 +517,7 @@ def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_pa
 @click.option("--workers", type=int, default=1, show_default=True, help="Evaluate batches in N local processes.")
 @click.option("--trajectories", is_flag=True, help="Store the ball trajectory of every rollout.")
 @click.option("--json", "as_json", is_flag=True, help="Print the final summary as one JSON object.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario_settings: tuple[str, ...],
               every: int | None, n_rollouts: int | None, n_updates: int | None, seed: int, out: str | None,
               settings: tuple[str, ...], warm: tuple[str, ...], allow_mixed_sim: bool, model: str | None,
@@ -542,10 +564,15 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
                      learner_settings=list(settings), scenario_settings=scenario_items, warm_start=warm,
                      allow_mixed_sim=allow_mixed_sim, model=model, workers=workers, record_trajectory=trajectories)
     exp.build()
-    if warm and not quiet:
-        click.echo(f"warm start: {len(exp.prior_)} rollouts from {len(warm)} file(s)", err=True)
+    model_note = getattr(exp.learner_, "model_summary_", "") or (f"model: {model}" if model else "")
     if model is not None and not quiet:
-        click.echo(f"model: {model}", err=True)
+        click.echo(model_note, err=True)
+    if (warm or model) and not quiet and getattr(exp.learner_, "fit_cache_", None) is not None:
+        what = f"{len(exp.prior_)} rollouts from {len(warm)} file(s)" if warm else "the model file's rollouts"
+        click.echo(f"warm start: {what}; fitting the models on them before the first throw "
+                   "(seconds; fits are cached for the next run)...", err=True)
+    elif warm and not quiet:
+        click.echo(f"warm start: {len(exp.prior_)} rollouts from {len(warm)} file(s)", err=True)
     out_path = Path(out) if out is not None else _default_out(learner_name)
     total = exp.total_rollouts(n_rollouts, n_updates)
     state: dict[str, Any] = {"best": 0.0, "last": 0.0, "succ": 0, "times": []}
@@ -578,9 +605,11 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
     run_id = result.run_id
     summary = {"learner": learner_name, "scenario": scenario_name, "cup": exp.cup_distance_, "seed": seed,
                "out": str(out_path), "run": run_id, **result.summary()}
-    warm_note = getattr(exp.learner_, "warm_start_summary_", "") if warm else ""
+    warm_note = getattr(exp.learner_, "warm_start_summary_", "") if (warm or model) else ""
     if warm:
         summary["warm_start"] = {"stored": len(exp.prior_), "note": warm_note}
+    if model:
+        summary["model"] = {"path": model, "note": model_note}
     if as_json:
         click.echo(json.dumps(summary))
     else:
@@ -645,7 +674,7 @@ class _Null:
 # ------------------------------------------------------------------------------ store
 @cli.group("store")
 def store_group() -> None:
-    """Inspect and repair rollout stores (HDF5)."""
+    """Inspect, export and repair rollout stores (HDF5)."""
 
 
 @store_group.command("info")
@@ -756,7 +785,10 @@ def store_repair(path: str) -> None:
 from .bench.cli import bench_group  # noqa: E402  (click only: the bench machinery loads inside its commands)
 
 cli.add_command(bench_group)
-from .cli_views import plot_cmd, replay_cmd  # noqa: E402  (they register themselves on cli)
+from .cli_views import plot_cmd, replay_cmd  # noqa: E402  (click only: they load what they need inside)
+
+cli.add_command(replay_cmd)
+cli.add_command(plot_cmd)
 
 __all__ = ["cli", "main", "plot_cmd", "replay_cmd"]
 

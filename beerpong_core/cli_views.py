@@ -16,12 +16,13 @@ from typing import Any
 
 import click
 
-from .cli import (_named_run, _pick_throw, _stored_rows, _validate_cli_params, cli, load_parameters, make_simulator,
-                  simulator_of_run, stored_rollout)
 from .errors import ConfigError
 
+# cli.py adds these commands to the bp group; the helpers they share with bp throw and bp store are imported from
+# it inside the commands (cli.py imports this module, and runs as __main__ under python -m beerpong_core.cli)
 
-@cli.command("replay")
+
+@click.command("replay")
 @click.argument("store", required=False, type=click.Path(dir_okay=False))
 @click.option("--run", "run_id", default=None, help="The run (run-0002, or 2); default: the store's best throw's run.")
 @click.option("--rollout", "row", type=int, default=None, help="Row of the rollout within its run (0 = the first).")
@@ -46,6 +47,8 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
       bp replay datasets/run42.h5 --run 2 --rollout 45 --png throw.png
       bp replay --params best.json --html throw.html      parameters from bp store best
     """
+    from .cli import _validate_cli_params, make_simulator, simulator_of_run, stored_rollout
+
     stored = None
     if store is not None:
         if params_file is not None:
@@ -113,6 +116,8 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
 
 def _file_throw(path: str, n_params: int, cup: float | None) -> tuple[Any, float | None, str]:
     """``(parameters, cup or None, label)`` from a file ``bp throw --params`` takes."""
+    from .cli import _pick_throw, load_parameters
+
     data = load_parameters(path, n_params)
     if isinstance(data, dict) and "throws" in data:
         params, file_cup, source = _pick_throw(data, path, cup)
@@ -138,7 +143,7 @@ def _quiet_drake(fn, *args):
         log.setLevel(level)
 
 
-@cli.command("plot")
+@click.command("plot")
 @click.argument("store", type=click.Path(dir_okay=False))
 @click.option("--run", "run_id", default=None, help="The run (run-0002, or 2); default: the store's last run.")
 @click.option("-o", "--out", "out", type=click.Path(dir_okay=False), default=None,
@@ -158,6 +163,7 @@ def plot_cmd(store: str, run_id: str | None, out: str | None, throws: bool, max_
     import numpy as np
 
     from . import plots
+    from .cli import _named_run, _stored_rows, simulator_of_run
     from .store import open_store
 
     with open_store(store) as s:

@@ -68,6 +68,12 @@ def scenario_options_of(factory: Any) -> dict[str, Any]:
     return dict(getattr(resolve(factory), "options", {}) or {})
 
 
+def fit_cache_file(store: str | os.PathLike) -> Path:
+    """Where the fitted models of a warm-start store are shipped: ``NAME.gp-fits.json`` beside ``NAME.h5``."""
+    p = Path(store)
+    return p.with_name(p.stem + ".gp-fits.json")
+
+
 def setup_learner(learner: Any, simulator: Any, seed: int, initial: np.ndarray | None = None,
                   task: Task | None = None) -> Task:
     """``learner.setup`` as every caller does it: bounds and task of ``simulator``, the seeded initial policy.
@@ -263,6 +269,10 @@ class Experiment:
         prior: list[Rollout] = []
         if self.warm_start:
             prior = load_warm_start(self.warm_start, sim_hash, self.allow_mixed_sim, sim.n_params)
+            cache = getattr(learner, "fit_cache_", None)
+            if cache is not None:  # fitted models shipped beside the data (docs/learners.md, "Warm start")
+                for path in self.warm_start:
+                    cache.add_source(fit_cache_file(path))
             learner.warm_start(prior)
         if self.model is not None:
             learner.load_model(self.model)

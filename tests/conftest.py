@@ -19,6 +19,19 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _gp_fit_cache(tmp_path_factory):
+    """Every test (and every bp subprocess a test starts) caches GP fits in a directory of this session's,
+    not in the user's ~/.cache: a test sees no fit of an earlier session."""
+    old = os.environ.get("BEERPONG_CACHE_DIR")
+    os.environ["BEERPONG_CACHE_DIR"] = str(tmp_path_factory.mktemp("beerpong-cache"))
+    yield
+    if old is None:
+        os.environ.pop("BEERPONG_CACHE_DIR", None)
+    else:
+        os.environ["BEERPONG_CACHE_DIR"] = old
+
+
 @pytest.fixture(scope="session")
 def drake_sim():
     """The real ``DrakeWamSimulator`` with the default configuration, diagrams built once."""

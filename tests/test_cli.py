@@ -256,7 +256,7 @@ def test_throw_cup_out_of_range_subprocess(subprocess_env):
 
 
 def test_throw_params_and_init_seed_conflict(param_files):
-    res = runner().invoke(cli, ["throw", "--params", str(param_files["json_list"]), "--init-seed", "1"])
+    res = runner().invoke(cli, ["throw", "--params", str(param_files["json_list"]), "--seed", "1"])
     assert res.exit_code == 2 and "Error:" in res.stderr
 
 
@@ -268,7 +268,7 @@ def test_throw_unknown_simulator_is_a_clean_error():
 
 def test_throw_human_output():
     _needs_drake()
-    res = runner().invoke(cli, ["throw", "--init-seed", "3", "--cup", "3.0"])
+    res = runner().invoke(cli, ["throw", "--seed", "3", "--cup", "3.0"])
     assert res.exit_code == 0, res.output
     for word in ("release", "bounces", "reward", "success"):
         assert word in res.stdout, word
@@ -279,7 +279,7 @@ def test_throw_human_output():
 @pytest.mark.skipif(not BP_SCRIPT.exists(), reason=f"no bp script next to {sys.executable}")
 def test_bp_script_throw_trajectory_json(subprocess_env):
     _needs_drake()
-    res = subprocess.run([str(BP_SCRIPT), "throw", "--init-seed", "2", "--trajectory", "--json"], capture_output=True,
+    res = subprocess.run([str(BP_SCRIPT), "throw", "--seed", "2", "--trajectory", "--json"], capture_output=True,
                          text=True, env=subprocess_env, timeout=120)
     assert res.returncode == 0, res.stderr
     r = Rollout.from_dict(json.loads(res.stdout))
@@ -456,7 +456,7 @@ def test_bp_throw_from_a_store_replays_a_stored_row_or_the_best_throw():
         assert record["parameters"] == expected.parameters.tolist() and record["reward"] == expected.reward
     assert_user_error(CliRunner().invoke(cli, ["throw", "--from", f"{store}:2:999"]), "row '999'", "rows 0-49")
     assert_user_error(CliRunner().invoke(cli, ["throw", "--from", "nope.h5:1"]), "no store at 'nope.h5'")
-    assert_user_error(CliRunner().invoke(cli, ["throw", "--from", str(store), "--init-seed", "1"]), "--from goes without")
+    assert_user_error(CliRunner().invoke(cli, ["throw", "--from", str(store), "--seed", "1"]), "--from goes without")
 
 
 @pytest.mark.drake
@@ -479,3 +479,19 @@ def test_store_best_at_one_cup_of_a_shifting_run_gives_the_row_within_the_run(tm
     assert rollouts[best["row"]].reward == best["reward"] and rollouts[best["row"]].cup_position[1] == last_cup
     replay = CliRunner().invoke(cli, ["throw", "--from", f"{out}:{best['run']}:{best['row']}", "--json"])
     assert json.loads(replay.stdout)["reward"] == best["reward"]
+
+
+def test_throw_seed_is_the_initial_policy_bp_learn_starts_from(tmp_path):
+    """bp throw --seed S throws OSP's first rollout of bp learn --seed S; --init-seed still works, with a warning."""
+    out = tmp_path / "one.h5"
+    learn = runner().invoke(cli, ["learn", "--plugin", "osp", "--seed", "4", "--rollouts", "1", "-o", str(out), "-q"])
+    assert learn.exit_code == 0, learn.output
+    throw = runner().invoke(cli, ["throw", "--seed", "4", "--json"])
+    old = runner().invoke(cli, ["throw", "--init-seed", "4", "--json"])
+    from beerpong_core.store import open_store
+
+    with open_store(out) as store:
+        first = store.rollouts()[0]
+    assert json.loads(throw.stdout)["parameters"] == first.parameters.tolist()
+    assert json.loads(old.stdout)["parameters"] == first.parameters.tolist()
+    assert "--init-seed is deprecated" in old.stderr

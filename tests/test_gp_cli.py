@@ -77,7 +77,7 @@ def test_gp_fit_reports_hyperparameters_and_heldout_metrics(fitted):
     assert report["saved"] == str(model)
 
 
-def test_the_saved_model_loads_with_every_rollout_and_the_fitted_hyperparameters(fitted, power_store):
+def test_the_saved_model_loads_with_every_rollout_and_the_refitted_hyperparameters(fitted, power_store):
     model, report = fitted
     gp = GaussianProcess.load(model)
     with open_store(power_store) as store:
@@ -89,20 +89,76 @@ def test_the_saved_model_loads_with_every_rollout_and_the_fitted_hyperparameters
     y = np.array([model_target(r, **settings) for r in rollouts])
     np.testing.assert_array_equal(gp.X_, X)  # the saved model uses all of them, not only the training rollouts
     np.testing.assert_array_equal(gp.y_, y)
-    assert gp.signal_variance_ == pytest.approx(report["signal_variance"], rel=1e-9)
-    # length-scales are kept in original units, except where that leaves the bounds, which are in the
-    # GP's normalised units: re-normalised on all of them, a length-scale at the upper bound stays there
-    internal = np.exp(gp.log_params_[1:-1])
-    at_bound = np.isclose(internal, gp.length_scale_bounds[1], rtol=1e-9)
-    np.testing.assert_allclose(gp.length_scales_[~at_bound], np.array(report["length_scales"])[~at_bound], rtol=1e-9)
-    assert np.all(gp.length_scales_[at_bound] <= np.array(report["length_scales"])[at_bound] * (1 + 1e-9))
-    # (the same for the noise: at its floor, which is in normalised units, it moves with the normalisation)
-    if np.exp(gp.log_params_[-1]) > gp.noise_floor * (1 + 1e-9):
-        assert math.sqrt(gp.noise_variance_) == pytest.approx(report["noise_std"], rel=1e-9)
+    saved = report["saved_model"]
+    assert saved["n"] == 20 and gp.signal_variance_ == saved["signal_variance"]
+    assert gp.length_scales_.tolist() == saved["length_scales"]
+    # refitted on all 20 from the 16-rollout fit's optimum: not the same hyperparameters
+    assert saved["length_scales"] != report["length_scales"]
     mu, var = gp.predict(X)
     assert mu.shape == var.shape == (20,) and np.all(np.isfinite(mu)) and np.all(var >= 0)
     # a model conditioned on the data reproduces it about as well as its noise says
     assert np.sqrt(np.mean((mu - y) ** 2)) <= max(3 * math.sqrt(gp.noise_variance_), 0.05 * np.std(y)) + 1e-6
+
+
+def test_gp_fit_report_names_the_target_the_baselines_and_what_it_left_out(fitted):
+    _, report = fitted
+    assert report["target"] == "rim" and "rim plane" in report["target_description"]
+    assert report["rollouts"] == 20 and report["n_model"] + sum(report["left_out"].values()) == 20
+    h = report["heldout"]
+    assert h["rmse_baseline"] > 0 and isinstance(h["verdict"], str) and "baseline" in h["verdict"]
+    assert len(report["parameter_names"]) == 15 and report["parameter_names"][0] == "goal.shoulder_pitch"
+
+
+def test_a_model_file_is_as_good_as_the_warm_start_it_came_from(fitted, power_store, tmp_path):
+    """bp learn --model MODEL throws exactly what bp learn --warm-start STORE throws (the same rollouts)."""
+    model, _ = fitted
+    runs = {}
+    for flag, source in (("--model", model), ("--warm-start", power_store)):
+        out = tmp_path / f"{flag.strip('-')}.h5"
+        result = bp("learn", "--plugin", "osp", flag, source, "--cup", "3.0", "--rollouts", "3", "--seed", "1",
+                    "--out", out, "--json")
+        assert result.exit_code == 0, result.output
+        with open_store(out) as store:
+            runs[flag] = store.rollouts()
+        if flag == "--model":
+            assert "the 20 rollouts its rim model was fitted from" in last_json(result)["model"]["note"]
+    assert [r.parameters.tolist() for r in runs["--model"]] == [r.parameters.tolist() for r in runs["--warm-start"]]
+
+
+def test_a_format_1_model_file_still_loads_and_says_what_it_lacks(fitted, tmp_path):
+    import h5py
+
+    model, _ = fitted
+    old = tmp_path / "old.h5"
+    old.write_bytes(model.read_bytes())
+    with h5py.File(old, "a") as f:
+        del f["osp"]
+        f.attrs["version"] = 1
+    result = bp("learn", "--plugin", "osp", "--model", old, "--rollouts", "1", "--out", tmp_path / "o.h5", "--json")
+    assert result.exit_code == 0, result.output
+    assert "forward model only (a format-1 file" in last_json(result)["model"]["note"]
+
+
+def test_gp_plot_of_a_saved_model_is_leave_one_out(fitted, tmp_path):
+    from beerpong_learners.gp_cli import _leave_one_out
+
+    model, _ = fitted
+    result = bp("gp", "plot", model, "--out", tmp_path / "m.png")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "m.png").read_bytes()[:8] == PNG_SIGNATURE
+    gp = GaussianProcess.load(model)
+    y, mu, var = _leave_one_out(gp)
+    # the closed form against conditioning on the other n - 1 points by brute force (normalised units)
+    from scipy.spatial.distance import cdist
+
+    signal, _, noise = gp._unpack(gp.log_params_)
+    K = signal * np.exp(-0.5 * cdist(gp._Xs, gp._Xs, "sqeuclidean")) + (noise + gp.jitter_) * np.eye(len(y))
+    for i in (0, 7, len(y) - 1):
+        keep = np.arange(len(y)) != i
+        w = np.linalg.solve(K[np.ix_(keep, keep)], K[keep, i])  # (n - 1,)
+        m = gp.y_mean_ + gp.y_scale_ * float(w @ gp._yn[keep])
+        v = gp.y_scale_**2 * float(K[i, i] - K[i, keep] @ w)
+        assert mu[i] == pytest.approx(m, rel=1e-6, abs=1e-9) and var[i] == pytest.approx(v, rel=1e-5)
 
 
 def test_gp_fit_is_deterministic_for_a_seed(power_store, fitted):
@@ -117,7 +173,8 @@ def test_gp_fit_human_output(power_store):
     result = bp("gp", "fit", power_store, "--holdout", "0.25")
     assert result.exit_code == 0, result.output
     assert "fitted on 15 rollouts" in result.output
-    assert "length-scales:" in result.output and "held out 5: RMSE" in result.output
+    assert "length-scales (shortest first" in result.output and "held out 5: RMSE" in result.output
+    assert "target: rim" in result.output and "verdict: the model" in result.output
 
 
 def test_osp_learns_from_the_saved_model(fitted, tmp_path):

@@ -40,13 +40,13 @@ def _common(f):
         click.option("--seed", type=int, default=0, show_default=True, help="Seeds the cups and every trial's initialisation."),
         click.option("--set", "settings", multiple=True, metavar="LEARNER.KEY=VALUE",
                      help="A learner hyperparameter for every trial, e.g. --set power.std_scale=0.025 (repeatable)."),
-        click.option("--out", type=click.Path(file_okay=False), default=None,
+        click.option("-o", "--out", type=click.Path(file_okay=False), default=None,
                      help="Directory for rollouts.h5, summary.json, the figures and report.md. Default: bp-bench/KIND-TIME"),
         click.option("--workers", type=int, default=None, help="Local dask workers (default: the machine's cores)."),
         click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Use this dask scheduler's workers instead."),
         click.option("--resume", is_flag=True, help="Continue the bench in --out: run only the trials not stored yet."),
         click.option("--quick", is_flag=True, help="A miniature of the protocol (2 trials, short budgets), minutes at most."),
-        click.option("--quiet", is_flag=True, help="No progress lines."),
+        click.option("-q", "--quiet", is_flag=True, help="No progress lines."),
         click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document on stdout."),
     ]
     for option in reversed(options):

@@ -67,7 +67,7 @@ from threadpoolctl import threadpool_limits
 __all__ = ["GaussianProcess", "robust_cholesky", "FORMAT_NAME", "FORMAT_VERSION"]
 
 FORMAT_NAME = "beerpong-gp"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: model files may carry an /osp group (model_file.py); the GP layout is unchanged
 
 _JITTERS = (1e-10, 1e-8, 1e-6, 1e-4, 1e-2, 1.0)
 _LOG_2PI = float(np.log(2.0 * np.pi))
@@ -318,6 +318,7 @@ class GaussianProcess:
         optimize: bool = True,
         init_params: ArrayLike | None = None,
         n_restarts: int | None = None,
+        cache: Any = None,
     ) -> GaussianProcess:
         """Set the training data and (optionally) fit the hyperparameters.
 
@@ -336,6 +337,10 @@ class GaussianProcess:
         n_restarts : int, optional
             Overrides ``self.n_restarts`` for this call (e.g. 0 for a cheap
             warm-started refit).
+        cache : FitCache, optional
+            Look the optimum up, and store it, keyed by everything the fit
+            depends on (:mod:`beerpong_learners.fit_cache`); a hit gives the
+            same hyperparameters as fitting, bit for bit.
 
         Returns
         -------
@@ -355,10 +360,26 @@ class GaussianProcess:
         start = self._admissible(start)
         if optimize:
             restarts = self.n_restarts if n_restarts is None else n_restarts
-            with single_blas_thread():
-                start = self._optimize(start, restarts)
+            start = self._cached_optimum(start, restarts, cache)
         self._factorize(start)
         return self
+
+    def _cached_optimum(self, start: NDArray[np.float64], restarts: int, cache: Any) -> NDArray[np.float64]:
+        """:meth:`_optimize`, through ``cache`` when one is given and the data are large enough to be worth it."""
+        from .fit_cache import MIN_POINTS, FitCache
+
+        key = None
+        if cache is not None and self.X_.shape[0] >= MIN_POINTS:
+            key = FitCache.key(self.X_, self.y_, _jsonable(self.get_params()), start, restarts)
+            hit = cache.get(key)
+            if hit is not None and hit.shape == start.shape:
+                self._random_starts(restarts)  # the draws a fit makes, so the generator ends where it would
+                return hit
+        with single_blas_thread():
+            optimum = self._optimize(start, restarts)
+        if key is not None:
+            cache.put(key, optimum)
+        return optimum
 
     def set_data(self, X: ArrayLike, y: ArrayLike) -> GaussianProcess:
         """Replace the training data, keep the hyperparameters.

@@ -15,37 +15,94 @@ import click
 from beerpong_core.errors import ConfigError
 
 
-def _load_data(paths, allow_mixed: bool):
+def _load_data(paths, allow_mixed: bool, target: str = "rim"):
+    """The forward model's data in ``paths``: a :class:`ModelData`."""
     import numpy as np
 
     from beerpong_core.store import open_store
 
     from .osp import OneStepPilco
 
-    rollouts, hashes = [], set()
+    rollouts, hashes, metadata = [], set(), None
     for path in paths:
         with open_store(path) as store:
             for run in store.runs():
                 hashes.add(run.metadata.get("simulator_config_hash"))
+                metadata = metadata or dict(run.metadata)
                 rollouts.extend(store.rollouts(run=run.run_id))
-    # invalid_parameters records keep the non-finite values they were given: they carry no information
-    rollouts = [r for r in rollouts if np.all(np.isfinite(r.parameters))]
     if len(hashes) > 1 and not allow_mixed:
         raise ConfigError(f"the files mix rollouts of {len(hashes)} simulator configurations ({', '.join(sorted(map(str, hashes)))})",
                           "fit on data of one configuration, or pass --allow-mixed-sim")
-    # the data OSP's forward model is fitted on, with OSP's default settings (docs/learners.md)
-    osp = OneStepPilco()
-    rollouts = [r for r in rollouts if osp.in_model(r)]
-    if len(rollouts) < 3:
-        raise ConfigError(f"only {len(rollouts)} usable rollouts in {', '.join(paths)} (finite parameters, "
+    task = _task_of_run(metadata) if metadata else None
+    # the data OSP's forward model is fitted on, with OSP's default settings and the scene's rim (docs/learners.md)
+    osp = OneStepPilco(target=target, rim_height=None if task is None else task.rim_height)
+    osp.task_ = task
+    left_out: dict[str, int] = {}
+    usable, model = [], []
+    for r in rollouts:
+        # invalid_parameters records keep the non-finite values they were given: they carry no information
+        if not np.all(np.isfinite(r.parameters)):
+            reason = "parameters not finite"
+        elif osp.in_model(r):
+            usable.append(r)
+            model.append(r)
+            continue
+        else:
+            usable.append(r)
+            reason = _why_not_in_model(r)
+        left_out[reason] = left_out.get(reason, 0) + 1
+    if len(model) < 3:
+        raise ConfigError(f"only {len(model)} usable rollouts in {', '.join(paths)} (finite parameters, "
                           "first contact on the table)", "a GP needs at least 3 such rollouts")
-    X = np.array([r.parameters for r in rollouts])  # (n, 15)
-    y = np.array([osp.model_value(r) for r in rollouts])  # (n,)
-    return X, y
+    X = np.array([r.parameters for r in model])  # (n, P)
+    y = np.array([osp.model_value(r) for r in model])  # (n,)
+    names = list(task.parameter_names) if task is not None and task.parameter_names else \
+        [f"theta_{i}" for i in range(X.shape[1])]
+    return ModelData(X, y, usable, left_out, target, osp.rim_height_, names, len(rollouts))
+
+
+class ModelData:
+    """What ``bp gp`` fits: ``X`` (n, P), ``y`` (n,), the usable rollouts (the model's and the others), the rest's
+    reasons, the target's name and rim height, and the parameter names."""
+
+    def __init__(self, X, y, usable, left_out, target, rim_height, names, n_total) -> None:
+        self.X, self.y, self.usable, self.left_out = X, y, usable, left_out
+        self.target, self.rim_height, self.names, self.n_total = target, rim_height, names, n_total
+
+    @property
+    def target_text(self) -> str:
+        if self.target == "rim":
+            return (f"where the ball, flying on from its first bounce, comes down through the cup's rim plane "
+                    f"({self.rim_height:.3f} m above the cup position)")
+        return "d2, where the second bounce comes down"
+
+
+def _why_not_in_model(r) -> str:
+    if r.status in ("invalid_parameters", "solver_failed", "no_release") or not r.released:
+        return f"status {r.status}" if r.status != "ok" else "never released"
+    if r.n_bounces < 1:
+        return "no contact after release"
+    if r.bounces[0].body != "table":
+        return f"first contact on the {r.bounces[0].body}, not the table"
+    return "no second bounce to learn from"
+
+
+def _task_of_run(metadata: dict):
+    """The Task of the simulator a run was recorded with (None when it cannot be rebuilt here)."""
+    from beerpong_core.errors import BeerpongError
+    from beerpong_core.plugins import get_registry
+    from beerpong_core.task import task_of
+
+    try:
+        entry = get_registry().get("simulators", str(metadata.get("simulator", "drake")))
+        return task_of(entry.factory(**(metadata.get("simulator_config") or {})))
+    except (BeerpongError, TypeError, ValueError):
+        return None
 
 
 def heldout_metrics(gp, X, y) -> dict:
-    """RMSE (m), mean standardised log loss and the calibration of the predicted std on held-out data."""
+    """Held-out RMSE (m) against the baseline of predicting the training mean, MSLL against the trivial model
+    (0 is as good as it, negative better), the calibration of the predicted std, and a verdict in words."""
     import numpy as np
 
     mu, var = gp.predict(X, include_noise=True)
@@ -57,8 +114,28 @@ def heldout_metrics(gp, X, y) -> dict:
     m0, v0 = float(np.mean(y_train)), float(np.var(y_train)) + 1e-12
     nlpd0 = 0.5 * np.log(2 * np.pi * v0) + 0.5 * (y - m0) ** 2 / v0
     z = np.abs(err) / std
-    return {"n": int(len(y)), "rmse": float(np.sqrt(np.mean(err**2))), "msll": float(np.mean(nlpd - nlpd0)),
-            "within_1std": float(np.mean(z <= 1.0)), "within_2std": float(np.mean(z <= 2.0))}
+    out = {"n": int(len(y)), "rmse": float(np.sqrt(np.mean(err**2))),
+           "rmse_baseline": float(np.sqrt(np.mean((y - m0) ** 2))), "msll": float(np.mean(nlpd - nlpd0)),
+           "within_1std": float(np.mean(z <= 1.0)), "within_2std": float(np.mean(z <= 2.0))}
+    out["verdict"] = _verdict(out)
+    return out
+
+
+def _verdict(h: dict) -> str:
+    ratio = h["rmse"] / max(h["rmse_baseline"], 1e-12)
+    if ratio < 0.2:
+        accuracy = f"predicts held-out throws well (error {100 * ratio:.0f}% of the baseline's)"
+    elif ratio < 0.6:
+        accuracy = f"predicts held-out throws roughly (error {100 * ratio:.0f}% of the baseline's)"
+    else:
+        accuracy = f"barely beats predicting the mean (error {100 * ratio:.0f}% of the baseline's): more data needed"
+    if h["within_2std"] < 0.8:
+        calibration = "overconfident: fewer held-out throws within 2 std than the 95% a calibrated model has"
+    elif h["within_1std"] > 0.9:
+        calibration = "underconfident: its std is wider than its errors"
+    else:
+        calibration = "its std is about right"
+    return f"{accuracy}; {calibration}"
 
 
 def _refuse_overwriting(path: str, kind: str) -> None:
@@ -103,20 +180,23 @@ def _attr(value) -> str:
 
 @click.group("gp")
 def gp_group() -> None:
-    """Fit and inspect the OSP forward model (a GP of d2) offline."""
+    """Fit and inspect OSP's forward model (a GP of where the ball comes down) offline."""
 
 
 @gp_group.command("fit")
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--out", type=click.Path(dir_okay=False), default=None, help="Save the fitted model (HDF5) for bp learn --model.")
+@click.option("-o", "--out", type=click.Path(dir_okay=False), default=None,
+              help="Save the model, refitted on every rollout, with the rollouts it came from (bp learn --model).")
 @click.option("--holdout", type=click.FloatRange(0.0, 0.9), default=0.2, show_default=True,
               help="Fraction of rollouts held out to measure the prediction error.")
+@click.option("--target", type=click.Choice(["rim", "d2"]), default="rim", show_default=True,
+              help="What the model predicts: OSP's default, the rim-plane crossing, or d2 (--set target=d2).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the holdout split and the restarts.")
 @click.option("--restarts", type=int, default=3, show_default=True, help="Random restarts of the likelihood optimiser.")
 @click.option("--allow-mixed-sim", is_flag=True, help="Accept files recorded with different simulator configurations.")
-@click.option("--json", "as_json", is_flag=True, help="Print hyperparameters and metrics as JSON.")
-def gp_fit(files, out, holdout, seed, restarts, allow_mixed_sim, as_json) -> None:
-    """Fit the forward model theta -> d2 on stored rollouts and report held-out error.
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+def gp_fit(files, out, holdout, target, seed, restarts, allow_mixed_sim, as_json) -> None:
+    """Fit OSP's forward model on stored rollouts, report its held-out error, and save it.
 
     \b
     Examples:
@@ -128,46 +208,83 @@ def gp_fit(files, out, holdout, seed, restarts, allow_mixed_sim, as_json) -> Non
 
     from .gp import GaussianProcess
 
-    X, y = _load_data(files, allow_mixed_sim)
+    if out is not None:
+        _refuse_overwriting(out, "model")
+    data = _load_data(files, allow_mixed_sim, target)
+    X, y = data.X, data.y
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(y))
     n_test = int(round(holdout * len(y)))
     test, train = order[:n_test], order[n_test:]
     gp = GaussianProcess(n_restarts=restarts, random_state=seed, noise_floor=1e-6)
     gp.fit(X[train], y[train])
-    report = {"n_train": int(len(train)), "signal_variance": float(gp.signal_variance_),
-              "noise_std": float(math.sqrt(gp.noise_variance_)), "length_scales": gp.length_scales_.tolist()}
+    report = {"target": data.target, "target_description": data.target_text, "rollouts": data.n_total,
+              "n_usable": len(data.usable), "n_model": int(len(y)), "left_out": data.left_out, "n_train": int(len(train)),
+              "y_std": float(np.std(y)), **_hyperparameters(gp, data.names)}
     if n_test:
         report["heldout"] = heldout_metrics(gp, X[test], y[test])
     if out is not None:
-        _refuse_overwriting(out, "model")
-        if n_test:  # the saved model uses every rollout, with the hyperparameters found above
-            gp.set_data(X, y)
-        gp.save(out)
+        if n_test:  # the saved model: every rollout, its hyperparameters refitted from those found above
+            gp.fit(X, y, n_restarts=0)
+        from .model_file import save_model_file
+
         report["saved"] = out
+        report["saved_model"] = {"n": int(len(y)), **_hyperparameters(gp, data.names)}
+        save_model_file(out, gp, data.usable, target=data.target, rim_height=data.rim_height, report=report)
     if as_json:
         click.echo(json.dumps(report))
         return
+    _print_report(report)
+
+
+def _hyperparameters(gp, names) -> dict:
+    return {"signal_variance": float(gp.signal_variance_), "noise_std": float(math.sqrt(gp.noise_variance_)),
+            "length_scales": gp.length_scales_.tolist(), "parameter_names": list(names)}
+
+
+def _print_report(report: dict) -> None:
+    click.echo(f"target: {report['target']}, {report['target_description']}")
+    left = report["left_out"]
+    click.echo(f"rollouts: {report['rollouts']}, of which {report['n_model']} are the model's data"
+               + ("; left out: " + ", ".join(f"{n} {why}" for why, n in sorted(left.items(), key=lambda kv: -kv[1]))
+                  if left else ""))
     click.echo(f"fitted on {report['n_train']} rollouts: signal std {math.sqrt(report['signal_variance']):.3f} m, "
-               f"noise std {report['noise_std']:.4f} m")
-    click.echo("length-scales: " + " ".join(f"{v:.3g}" for v in report["length_scales"]))
-    if n_test:
+               f"noise std {report['noise_std']:.4f} m (the target's own std: {report['y_std']:.3f} m)")
+    pairs = sorted(zip(report["parameter_names"], report["length_scales"]), key=lambda p: p[1])
+    click.echo("length-scales (shortest first: the parameters the target depends on most):")
+    for name, value in pairs:
+        click.echo(f"  {name:<28} {value:.3g}")
+    if "heldout" in report:
         h = report["heldout"]
-        click.echo(f"held out {h['n']}: RMSE {h['rmse']:.3f} m, MSLL {h['msll']:+.3f}, "
+        click.echo(f"held out {h['n']}: RMSE {h['rmse']:.3f} m (predicting the mean: {h['rmse_baseline']:.3f} m), "
+                   f"MSLL {h['msll']:+.3f} (the trivial model: 0, lower is better), "
                    f"within 1 std {100 * h['within_1std']:.0f}% (68% if calibrated), "
                    f"within 2 std {100 * h['within_2std']:.0f}% (95%)")
-    if out is not None:
-        click.echo(f"saved to {out}")
+        click.echo(f"verdict: the model {h['verdict']}")
+    if "saved" in report:
+        m = report["saved_model"]
+        click.echo(f"saved to {report['saved']}: refitted on all {m['n']} rollouts (noise std {m['noise_std']:.4f} m), "
+                   f"with the {report['n_usable']} usable rollouts for bp learn --model")
 
 
 @gp_group.command("plot")
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--out", type=click.Path(dir_okay=False), default="gp.png", show_default=True, help="PNG file to write.")
-@click.option("--holdout", type=click.FloatRange(0.05, 0.9), default=0.2, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--allow-mixed-sim", is_flag=True)
-def gp_plot(files, out, holdout, seed, allow_mixed_sim) -> None:
-    """Plot predicted against observed d2 (with 2-std error bars) for held-out rollouts."""
+@click.option("-o", "--out", type=click.Path(dir_okay=False), default="gp.png", show_default=True, help="PNG file to write.")
+@click.option("--holdout", type=click.FloatRange(0.05, 0.9), default=0.2, show_default=True,
+              help="Fraction of a store's rollouts held out and plotted (a model file: leave-one-out instead).")
+@click.option("--target", type=click.Choice(["rim", "d2"]), default="rim", show_default=True,
+              help="What the model predicts (stores only; a model file says it itself).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the holdout split and the restarts.")
+@click.option("--allow-mixed-sim", is_flag=True, help="Accept files recorded with different simulator configurations.")
+def gp_plot(files, out, holdout, target, seed, allow_mixed_sim) -> None:
+    """Plot predicted against observed targets (2-std bars): held-out rollouts of stores, or a saved model's
+    leave-one-out predictions.
+
+    \b
+    Examples:
+      bp gp plot datasets/run42.h5 -o gp.png
+      bp gp plot model.h5 -o model.png       a file written by bp gp fit --out
+    """
     import numpy as np
 
     try:
@@ -180,21 +297,68 @@ def gp_plot(files, out, holdout, seed, allow_mixed_sim) -> None:
     from .gp import GaussianProcess
 
     _refuse_overwriting(out, "png")
-    X, y = _load_data(files, allow_mixed_sim)
-    order = np.random.default_rng(seed).permutation(len(y))
-    n_test = max(1, int(round(holdout * len(y))))
-    test, train = order[:n_test], order[n_test:]
-    gp = GaussianProcess(n_restarts=3, random_state=seed).fit(X[train], y[train])
-    mu, var = gp.predict(X[test], include_noise=True)
-    fig, ax = plt.subplots(figsize=(5, 5))
-    ax.errorbar(y[test], mu, yerr=2 * np.sqrt(var), fmt="o", ms=3, alpha=0.7, label="held out (2 std)")
-    lo, hi = float(min(y.min(), mu.min())), float(max(y.max(), mu.max()))
+    model = _model_file_or_none(files)
+    if model is not None:
+        gp, what = model
+        observed, mu, var = (*_leave_one_out(gp),)
+        rmse = float(np.sqrt(np.mean((observed - mu) ** 2)))
+        title = f"{what} model: leave-one-out RMSE {rmse:.3f} m on its {len(observed)} points"
+    else:
+        data = _load_data(files, allow_mixed_sim, target)
+        X, y = data.X, data.y
+        order = np.random.default_rng(seed).permutation(len(y))
+        n_test = max(1, int(round(holdout * len(y))))
+        test, train = order[:n_test], order[n_test:]
+        gp = GaussianProcess(n_restarts=3, random_state=seed).fit(X[train], y[train])
+        mu, var = gp.predict(X[test], include_noise=True)
+        observed = y[test]
+        m = heldout_metrics(gp, X[test], observed)
+        what = data.target
+        title = f"{what} model: RMSE {m['rmse']:.3f} m on {m['n']} held-out rollouts (mean: {m['rmse_baseline']:.3f} m)"
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    ax.errorbar(observed, mu, yerr=2 * np.sqrt(var), fmt="o", ms=3, alpha=0.7, label="prediction (2 std)")
+    lo, hi = float(min(observed.min(), mu.min())), float(max(observed.max(), mu.max()))
     ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="ideal")
-    m = heldout_metrics(gp, X[test], y[test])
-    ax.set_xlabel("observed d2 (m)")
-    ax.set_ylabel("predicted d2 (m)")
-    ax.set_title(f"GP forward model: RMSE {m['rmse']:.3f} m on {m['n']} held-out rollouts", fontsize=10)
+    ax.set_xlabel(f"observed {what} (m)")
+    ax.set_ylabel(f"predicted {what} (m)")
+    ax.set_title(title, fontsize=9)
     ax.legend()
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     click.echo(f"wrote {out}")
+
+
+def _model_file_or_none(files):
+    """``(gp, target name)`` when ``files`` is one model file of bp gp fit, else None (stores)."""
+    import h5py
+
+    from .gp import FORMAT_NAME
+    from .model_file import load_model_file
+
+    if len(files) != 1:
+        return None
+    try:
+        with h5py.File(files[0], "r") as f:
+            if _attr(f.attrs.get("format")) != FORMAT_NAME:
+                return None
+    except OSError:
+        return None  # a store a writer holds, or no HDF5 file: the store reader says what it is
+    try:
+        gp, _, info = load_model_file(files[0])
+    except (OSError, KeyError, ValueError) as exc:
+        raise ConfigError(f"{files[0]!r} is a damaged GP model file: {exc}", "write it again with bp gp fit --out") from None
+    if gp.X_ is None:
+        raise ConfigError(f"{files[0]!r} holds an unfitted model", "write it again with bp gp fit --out")
+    return gp, info.get("target") or "d2"
+
+
+def _leave_one_out(gp):
+    """``(y, mu, var)`` (n,) each: the exact leave-one-out predictions of a fitted GP (Rasmussen & Williams 5.12)."""
+    import numpy as np
+    from scipy.linalg import cho_solve
+
+    inv = cho_solve((gp.L_, True), np.eye(gp.L_.shape[0]))  # (n, n) K^-1 in normalised units
+    d = np.diag(inv)
+    mu_n = gp._yn - gp.alpha_ / d  # (n,)
+    var_n = 1.0 / d
+    return gp.y_, gp.y_mean_ + gp.y_scale_ * mu_n, var_n * gp.y_scale_**2

@@ -149,6 +149,7 @@ from beerpong_core.learner import BaseLearner
 from beerpong_core.reward import CupGeometry
 from beerpong_core.rollout import Rollout
 
+from .fit_cache import FitCache
 from .gp import GaussianProcess, single_blas_thread
 from .osp_objective import best_candidate, log_objective_mu_var_and_grad, plan
 
@@ -461,6 +462,9 @@ class OneStepPilco(BaseLearner):
         self._pending_prior: list[Rollout] = []  # warm-start rollouts not yet model data (taken at the first ask)
         self.warm_start_kept_ = 0
         self.warm_start_summary_ = ""
+        self.model_summary_ = ""
+        # fitted hyperparameters by the data they were fitted on (fit_cache.py: the same results, sooner)
+        self.fit_cache_ = FitCache.default()
 
     def _add(self, thetas: np.ndarray, targets: np.ndarray, first: np.ndarray | float | None = None,
              t2: np.ndarray | float | None = None, in_model: np.ndarray | bool = True,
@@ -538,19 +542,33 @@ class OneStepPilco(BaseLearner):
         return [rollouts[i] for i in np.sort(chosen)]
 
     def load_model(self, path: str) -> None:
-        """Start from a GP fitted offline (``bp gp fit --out``): its data and hyperparameters."""
+        """Start from a model file (``bp gp fit --out``): the rollouts it was fitted from, as a warm start takes them.
+
+        A file of format 1 carries only the forward model's points: OSP then
+        starts from those and the GP's hyperparameters, its other models empty.
+        """
         from beerpong_core.errors import ConfigError
 
+        from .model_file import load_model_file
+
         try:
-            gp = GaussianProcess.load(path)
-        except (OSError, KeyError, ValueError) as exc:
+            gp, rollouts, info = load_model_file(path)
+        except (OSError, KeyError, ValueError, TypeError) as exc:
             raise ConfigError(f"{path!r} is not a beerpong GP model file: {exc}",
                               "create one with `bp gp fit STORE.h5 --out MODEL.h5`") from None
         if gp.X_ is None or gp.X_.shape[1] != self.n_params_:
             raise ConfigError(f"the GP in {path!r} has {None if gp.X_ is None else gp.X_.shape[1]} inputs, "
                               f"this simulator {self.n_params_}", "fit the model on data of this simulator")
+        if rollouts is not None:
+            self.warm_start(rollouts)
+            self.model_summary_ = (f"model {path}: the {len(rollouts)} rollouts its {info.get('target', '?')} model "
+                                   "was fitted from, taken as a warm start takes them")
+            return
         self._add(gp.X_, gp.y_)  # the first-contact model starts from the same targets
         self._loaded_gp = gp
+        self.model_summary_ = (f"model {path}: {len(gp.y_)} points of the forward model only (a format-1 file: no "
+                               "release times or bounces; refit it with bp gp fit --out for a model as good as a "
+                               "warm start)")
 
     def model_value(self, r: Rollout) -> float:
         """What the forward model learns from ``r`` with this learner's settings (:func:`model_target`)."""
@@ -582,7 +600,7 @@ class OneStepPilco(BaseLearner):
             gp = self._new_gp(noise_var)
         gp.fixed_noise = noise_var
         if (first or refit) and len(y) >= 3:
-            gp.fit(X, y, optimize=True, n_restarts=None if first else 0)
+            gp.fit(X, y, optimize=True, n_restarts=None if first else 0, cache=self.fit_cache_)
         elif gp.is_fitted and not first:
             gp.set_data(X, y)
         else:
