@@ -41,3 +41,20 @@ def test_warm_start_from_run42_works_out_of_the_box(tmp_path):
 def test_the_regeneration_script_names_the_file_it_writes():
     script = (DATA / "make_run42.sh").read_text()
     assert "datasets/run42.h5" in script and "bp learn" in script
+
+
+@pytest.mark.parametrize("cup", [2.15, 2.8, 3.45])
+def test_the_shipped_fits_answer_the_first_warm_throw(cup, monkeypatch):
+    """datasets/run42.gp-fits.json holds every GP fit of OSP's first throw from run42.h5 (seed 0): none is computed.
+
+    Fails when OSP's or the GP's code changed what it fits: regenerate with python datasets/make_run42_fits.py.
+    """
+    from beerpong_core.experiment import Experiment
+
+    monkeypatch.setenv("BEERPONG_CACHE_DIR", "off")  # the shipped file only
+    exp = Experiment(learner="osp", cup=cup, seed=0, warm_start=[str(DATA / "run42.h5")]).build()
+    exp.learner_.ask(exp.simulator_.cup_position(cup))
+    cache = exp.learner_.fit_cache_
+    assert cache.hits >= 4 and cache.misses == 0, (
+        f"{cache.misses} fits of the first throw are not in datasets/run42.gp-fits.json: "
+        "regenerate it with python datasets/make_run42_fits.py")
