@@ -302,10 +302,11 @@ def make_simulator(name: str, options: dict[str, Any] | None = None):
                    "{\"throws\": [...]} (datasets/known_good.json, the entry for --cup), or numbers.")
 @click.option("--seed", "init_seed", type=int, default=None,
               help="The paper's random initial policy with this seed: the one bp learn --seed starts from "
-                   "(default 0 when --params is not given).")
+                   "(0 when neither --params nor --from is given).")
 @click.option("--init-seed", "old_init_seed", type=int, default=None, hidden=True,
               help="Deprecated spelling of --seed.")
-@click.option("--cup", type=float, default=None, help="Cup distance from the robot (m); default: the simulator's.")
+@click.option("--cup", type=float, default=None, show_default="the simulator's default cup",
+              help="Cup distance from the robot (m).")
 @click.option("--sim", "sim_name", default="drake", show_default=True, help="Registered simulator to use.")
 @click.option("--trajectory", is_flag=True, help="Also record the sampled ball trajectory (in --json output).")
 @click.option("--json", "as_json", is_flag=True, help="Print the whole rollout record as JSON.")
@@ -496,15 +497,17 @@ def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_pa
 @cli.command("learn")
 @click.option("--plugin", "learner_name", required=True, help="Learner to run (bp plugins lists them): fd, power, osp, ...")
 @click.option("--scenario", "scenario_name", default="static", show_default=True, help="static, shifting, ...")
-@click.option("--cup", type=float, default=None, help="Cup distance (m); default: the simulator's default cup.")
+@click.option("--cup", type=float, default=None, show_default="the simulator's default cup", help="Cup distance (m).")
 @click.option("--scenario-set", "scenario_settings", multiple=True, metavar="KEY=VALUE",
               help="Scenario option (repeatable), e.g. --scenario-set every=5 for shifting.")
 @click.option("--every", type=int, default=None, hidden=True, help="Deprecated: --scenario-set every=N.")
-@click.option("--rollouts", "n_rollouts", type=int, default=None, help="Stop after N rollouts (default 100).")
+@click.option("--rollouts", "n_rollouts", type=int, default=None, show_default="100 unless --updates",
+              help="Stop after N rollouts.")
 @click.option("--updates", "n_updates", type=int, default=None, help="Stop after N learner updates.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initial policy, the learner and the scenario.")
 @click.option("-o", "--out", type=click.Path(dir_okay=False), default=None,
-              help="HDF5 store for every rollout (appended to as a new run if it exists). Default: bp-runs/LEARNER-TIME.h5")
+              show_default="bp-runs/LEARNER-TIME.h5",
+              help="HDF5 store for every rollout (appended to as a new run if it exists).")
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE", help="Learner hyperparameter (repeatable).")
 @click.option("--warm-start", "warm", multiple=True, type=click.Path(dir_okay=False),
               help="Stored rollouts to start from (repeatable); same simulator configuration required.")
@@ -514,7 +517,8 @@ def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_pa
 @click.option("--gp", "gp_model", type=click.Path(dir_okay=False), default=None, hidden=True,
               help="Deprecated: --model.")
 @click.option("--sim", "sim_name", default="drake", show_default=True, help="Registered simulator.")
-@click.option("--workers", type=int, default=1, show_default=True, help="Evaluate batches in N local processes.")
+@click.option("--workers", type=int, default=1, show_default=True,
+              help="Evaluate a learner's batches on N local dask worker processes (FD, PoWER; results unchanged).")
 @click.option("--trajectories", is_flag=True, help="Store the ball trajectory of every rollout.")
 @click.option("--json", "as_json", is_flag=True, help="Print the final summary as one JSON object.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")

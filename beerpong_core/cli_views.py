@@ -24,13 +24,15 @@ from .errors import ConfigError
 
 @click.command("replay")
 @click.argument("store", required=False, type=click.Path(dir_okay=False))
-@click.option("--run", "run_id", default=None, help="The run (run-0002, or 2); default: the store's best throw's run.")
+@click.option("--run", "run_id", default=None, show_default="the run of the store's best throw",
+              help="The run (run-0002, or 2).")
 @click.option("--rollout", "row", type=int, default=None, help="Row of the rollout within its run (0 = the first).")
 @click.option("--best", is_flag=True, help="The best throw of the run (or store); the default without --rollout.")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
               help="Replay these parameters instead of a stored throw (a file bp throw --params takes).")
 @click.option("--cup", type=float, default=None,
-              help="Cup distance (m) for --params; default: the file's cup, else the simulator's default.")
+              show_default="the file's cup, else the simulator's default",
+              help="Cup distance (m) to throw at (a stored throw at another cup is not compared).")
 @click.option("--sim", "sim_name", default="drake", show_default=True, help="Simulator for --params.")
 @click.option("--html", "html_out", type=click.Path(dir_okay=False), default=None,
               help="Write a self-contained 3-D animation (opens offline in a browser).")
@@ -145,9 +147,9 @@ def _quiet_drake(fn, *args):
 
 @click.command("plot")
 @click.argument("store", type=click.Path(dir_okay=False))
-@click.option("--run", "run_id", default=None, help="The run (run-0002, or 2); default: the store's last run.")
+@click.option("--run", "run_id", default=None, show_default="the store's last run", help="The run (run-0002, or 2).")
 @click.option("-o", "--out", "out", type=click.Path(dir_okay=False), default=None,
-              help="PNG to write; default: STORE's name with the run and .png (next to the store).")
+              show_default="STORE-RUN.png next to the store", help="PNG to write.")
 @click.option("--throws", is_flag=True,
               help="Overlay the run's throws in a side view instead (re-simulated when the store kept no paths).")
 @click.option("--max-throws", type=click.IntRange(min=1), default=200, show_default=True,

@@ -151,6 +151,7 @@ def test_same_rollouts_with_one_or_two_workers_an_existing_cluster_and_after_a_k
     (["static", "--resume"], "--resume needs --out"),
     (["shifting", "--warm-start", "missing.h5"], "does not exist"),
     (["report", "."], "holds no bench"),
+    (["static", "--cups", "2.5", "--cups", "far"], "--cups 'far' is neither a distance in metres nor 'random'"),
 ])
 def test_bench_mistakes_are_clean_errors(args, fragment, tmp_path, subprocess_env):
     result = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "bench", *args], capture_output=True,
@@ -183,3 +184,10 @@ def test_quick_shifting_bench_marks_the_moves_and_counts_the_first_throws_after_
         assert len(set(cups)) == 4  # and a new one at every move
     assert (out / "fig6_shifting.png").read_bytes()[:4] == b"\x89PNG"
     assert "first throw after a move" in (out / "report.md").read_text()
+
+
+def test_cups_random_is_the_default_protocol():
+    from beerpong_core.bench.cli import _cups
+
+    assert _cups(()) is None and _cups(("random",)) is None and _cups(("Random",)) is None
+    assert _cups(("2.5", "3.1")) == (2.5, 3.1)

@@ -35,14 +35,17 @@ def bench_group() -> None:
 
 def _common(f):
     options = [
-        click.option("--learners", default=None, help="Comma-separated registered learners (bp plugins)."),
-        click.option("--trials", type=int, default=None, help="Trials (learning runs per learner)."),
+        click.option("--learners", default=None, show_default="fd,power,osp static, osp shifting",
+                     help="Comma-separated registered learners (bp plugins)."),
+        click.option("--trials", type=int, default=None, show_default="20 static, 10 shifting; fewer with --quick",
+                     help="Trials (learning runs per learner)."),
         click.option("--seed", type=int, default=0, show_default=True, help="Seeds the cups and every trial's initialisation."),
         click.option("--set", "settings", multiple=True, metavar="LEARNER.KEY=VALUE",
                      help="A learner hyperparameter for every trial, e.g. --set power.std_scale=0.025 (repeatable)."),
         click.option("-o", "--out", type=click.Path(file_okay=False), default=None,
-                     help="Directory for rollouts.h5, summary.json, the figures and report.md. Default: bp-bench/KIND-TIME"),
-        click.option("--workers", type=int, default=None, help="Local dask workers (default: the machine's cores)."),
+                     show_default="bp-bench/KIND-TIME",
+                     help="Directory for rollouts.h5, summary.json, the figures and report.md."),
+        click.option("--workers", type=int, default=None, show_default="the machine's cores", help="Local dask workers."),
         click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Use this dask scheduler's workers instead."),
         click.option("--resume", is_flag=True, help="Continue the bench in --out: run only the trials not stored yet."),
         click.option("--quick", is_flag=True, help="A miniature of the protocol (2 trials, short budgets), minutes at most."),
@@ -54,11 +57,33 @@ def _common(f):
     return f
 
 
+def _cups(values: tuple[str, ...]) -> tuple[float, ...] | None:
+    """``--cups`` values: distances in metres, or the one word ``random`` (None)."""
+    if not values or [v.strip().lower() for v in values] == ["random"]:
+        return None
+    try:
+        return tuple(float(v) for v in values)
+    except ValueError:
+        bad = next(v for v in values if not _is_number(v))
+        raise ConfigError(f"--cups {bad!r} is neither a distance in metres nor 'random'",
+                          "write --cups 2.5 --cups 3.1 (repeatable), or --cups random") from None
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 @bench_group.command("static")
 @_common
-@click.option("--cups", multiple=True, type=float, help="Cup distances (m) for the trials in turn (repeatable); default: random U[2, 3.7].")
+@click.option("--cups", multiple=True, metavar="C|random", show_default="random",
+              help="Cup distances (m) for the trials in turn (repeatable), or 'random': each trial's cup from "
+                   "U[2, 3.7] m, drawn from the seed.")
 @click.option("--budget-updates", "budgets", multiple=True, metavar="LEARNER=N",
-              help="Updates per trial for a learner (repeatable); default fd=30, power=30, osp=50 (the paper's).")
+              show_default="fd=30, power=30, osp=50: the paper's", help="Updates per trial for a learner (repeatable).")
 def static_cmd(learners, trials, seed, settings, out, workers, scheduler, resume, quick, quiet, as_json, cups, budgets) -> None:
     """The paper's figure 5: every learner on the same random cups and initialisations.
 
@@ -69,8 +94,9 @@ def static_cmd(learners, trials, seed, settings, out, workers, scheduler, resume
 
     names = _learners(learners, ("fd", "power", "osp"))
     extra = {"learner_settings": _learner_settings(settings, names)}
+    cups = _cups(cups)
     if cups:
-        extra["cups"] = tuple(cups)
+        extra["cups"] = cups
     if budgets:
         extra["budget_updates"] = _budgets(budgets)
     if trials is not None:
