@@ -149,7 +149,7 @@ def _quiet_drake(fn, *args):
 @click.argument("store", type=click.Path(dir_okay=False))
 @click.option("--run", "run_id", default=None, show_default="the store's last run", help="The run (run-0002, or 2).")
 @click.option("-o", "--out", "out", type=click.Path(dir_okay=False), default=None,
-              show_default="STORE-RUN.png next to the store", help="PNG to write.")
+              show_default="bp-runs/STORE-RUN.png", help="PNG to write.")
 @click.option("--throws", is_flag=True,
               help="Overlay the run's throws in a side view instead (re-simulated when the store kept no paths).")
 @click.option("--max-throws", type=click.IntRange(min=1), default=200, show_default=True,
@@ -159,7 +159,7 @@ def plot_cmd(store: str, run_id: str | None, out: str | None, throws: bool, max_
 
     \b
     Examples:
-      bp plot bp-runs/osp.h5                       writes bp-runs/osp-run-0001.png
+      bp plot bp-runs/osp.h5                       writes bp-runs/osp-run-0000.png (the last run)
       bp plot datasets/run42.h5 --run 3 --throws -o throws.png
     """
     import numpy as np
@@ -179,7 +179,7 @@ def plot_cmd(store: str, run_id: str | None, out: str | None, throws: bool, max_
         raise ConfigError(f"{wanted} of {store!r} holds no rollouts", "plot another run (bp store info lists them)")
     m = info.metadata
     title = f"{Path(store).name} {wanted}: {m.get('learner')}, {m.get('scenario')}, {len(rollouts)} rollouts"
-    out = out or str(Path(store).with_name(f"{Path(store).stem}-{wanted}{'-throws' if throws else ''}.png"))
+    out = out or str(Path("bp-runs") / f"{Path(store).stem}-{wanted}{'-throws' if throws else ''}.png")
     if throws:
         from .task import task_of
 

@@ -74,6 +74,9 @@ class SerialExecutor:
         pass
 
 
+#: Tasks per worker a batch is cut into (see DaskExecutor).
+CHUNKS_PER_WORKER = 2
+
 _WORKER_SIMULATORS: dict[str, Any] = {}
 
 
@@ -101,12 +104,27 @@ def _build_on_worker(spec: SimulatorSpec) -> str:
 #: gives the same numbers on any worker (and a worker does not compete with the others for the cores).
 SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
+#: dask's own bookkeeping in a local worker, turned down for tasks that compute for tens of milliseconds
+#: under the GIL: its statistical profiler (a stack sample every 10 ms), the event loop's 20 ms tick and the
+#: 0.1-0.5 s resource monitors.  Measured here (2 workers, 100 FD throws each): a worker threw at 65 ms a
+#: rollout with these settings and at 75-89 ms without them, against 58-61 ms for a plain process.
+QUIET_DASK = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+#: :data:`QUIET_DASK` as the environment variables dask reads in a new process
+QUIET_WORKERS = {"DASK_" + k.upper().replace(".", "__").replace("-", "_"): str(v) for k, v in QUIET_DASK.items()}
+
 
 def dask_client(n_workers: int, scheduler: str | None = None):
     """``(client, cluster)``: on ``scheduler`` if given (cluster None), else a new ``LocalCluster``.
 
     The local cluster has ``n_workers`` single-threaded worker processes
-    (:data:`SINGLE_THREADED`), no dashboard, and its scheduler on a free port
+    (:data:`SINGLE_THREADED`) with dask's bookkeeping turned down
+    (:data:`QUIET_DASK`), no dashboard, and its scheduler on a free port
     (8787 may be another cluster's).
     """
     import os
@@ -122,11 +140,15 @@ def dask_client(n_workers: int, scheduler: str | None = None):
             raise ConfigError(f"cannot reach the dask scheduler at {scheduler}: {exc}",
                               "start one with `dask scheduler` and workers with `dask worker ADDRESS`, "
                               "or drop --scheduler to use a local cluster") from None
-    saved = {k: os.environ.get(k) for k in SINGLE_THREADED}
-    os.environ.update(SINGLE_THREADED)  # the worker processes inherit it
+    environment = {**SINGLE_THREADED, **QUIET_WORKERS}
+    saved = {k: os.environ.get(k) for k in environment}
+    os.environ.update(environment)  # the worker processes inherit it
     try:
-        cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=40)
+        import dask
+
+        with dask.config.set(QUIET_DASK):  # the scheduler runs in this process: quiet too (read when it starts)
+            cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=40)
     finally:
         for k, v in saved.items():
             if v is None:
@@ -162,7 +184,7 @@ class DaskExecutor:
         n = len(params)
         if n == 0:
             return []
-        bounds = np.linspace(0, n, min(n, 2 * self.n_workers) + 1).astype(int)
+        bounds = np.linspace(0, n, min(n, CHUNKS_PER_WORKER * self.n_workers) + 1).astype(int)
         futures = [self._client.submit(_simulate_chunk, self.spec, params[a:b], cups[a:b], record_trajectory,
                                        pure=False) for a, b in zip(bounds[:-1], bounds[1:])]
         out: list[Rollout] = []

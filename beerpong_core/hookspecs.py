@@ -61,8 +61,12 @@ def bp_register_simulators(register: Register) -> None:
     ``factory(**config)`` must return an object satisfying
     :class:`beerpong_core.protocols.Simulator`; ``config`` holds
     simulator-specific keyword options (the built-in ``drake`` simulator
-    takes the fields of ``DrakeSimConfig``).  The factory is called only when
-    a command needs the simulator, so it may import heavy dependencies.
+    takes the fields of ``DrakeSimConfig``); ``factory(**sim.config())``
+    should build the same simulator again, which is how ``bp replay`` and
+    ``bp plot --throws`` rebuild a stored run's.  The factory is called only
+    when a command needs the simulator, so it may import heavy dependencies.
+    An optional ``animation_html(params, cup_position)`` returning
+    ``(rollout, html)`` gives ``bp replay --html`` its animation.
 
     The simulator must be deterministic (equal parameters and cup give equal
     rollouts), must report a JSON-serialisable ``config()`` (the rollout

@@ -114,9 +114,9 @@ def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None,
     ``until(result)``, checked after every batch, ends the run early when it
     returns true (benchmarks stop at the first success this way).
 
-    Every rollout is appended to ``writer`` (a store ``RunWriter``) the moment
-    its batch returns, before the learner is told, so an interruption at any
-    point leaves every finished rollout stored.  ``KeyboardInterrupt`` ends
+    Every batch is appended to ``writer`` (a store ``RunWriter``, one
+    ``append_many``) the moment it returns, before the learner is told, so an
+    interruption at any point leaves every finished batch stored.  ``KeyboardInterrupt`` ends
     the run cleanly with ``interrupted=True``.
     """
     if (n_rollouts is None) == (n_updates is None):
@@ -134,9 +134,13 @@ def run_learning(simulator, learner, scenario, *, n_rollouts: int | None = None,
     stop = _StopFlag()
 
     def keep(rollouts: list[Rollout]) -> None:
+        if writer is not None and rollouts:  # the batch in one write: all of it stored, or (killed) none
+            if hasattr(writer, "append_many"):
+                writer.append_many(rollouts, iteration=result.n_updates)
+            else:  # a writer of one's own with append only
+                for j, r in enumerate(rollouts):
+                    writer.append(r, iteration=result.n_updates, sample=j)
         for j, r in enumerate(rollouts):
-            if writer is not None:
-                writer.append(r, iteration=result.n_updates, sample=j)
             result.rollouts.append(r)
             if on_rollout is not None:
                 on_rollout(k + j, r)

@@ -71,7 +71,10 @@ class Simulator(Protocol):
         """The JSON-serialisable configuration that determines the physics.
 
         Two simulators with equal configs give equal rollouts; the store keeps
-        it and a stable hash of it with every run.
+        it and a stable hash of it with every run.  The registered factory
+        should accept it back (``factory(**config())`` builds the same
+        simulator), so that ``bp replay`` and ``bp plot --throws`` rebuild a
+        stored run's simulator.
         """
         ...
 
@@ -85,6 +88,8 @@ class Simulator(Protocol):
 
     # Optional: ``task() -> beerpong_core.task.Task``, the scene's facts for learners (cup geometry, table
     # extent, episode length, parameter names).  Without it, learners get a Task of the members above only.
+    # Optional: ``animation_html(params, cup_position) -> (Rollout, str)``, the throw simulated and drawn as a
+    # self-contained HTML page (bp replay --html; the Drake simulator's is a Meshcat recording).
 
 
 @runtime_checkable

@@ -139,16 +139,17 @@ def test_replay_user_errors(tmp_path, not_stores):
         assert_user_error(bp("plot", path), fragment)
 
 
-def test_plot_learning_curve_of_a_shifting_run(shifting_store, tmp_path):
+def test_plot_learning_curve_of_a_shifting_run(shifting_store, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     out = tmp_path / "curve.png"
     result = bp("plot", shifting_store, "-o", out)
     assert result.exit_code == 0, result.output
     image = _png(out)
     assert image.shape[1] >= 900
-    # default name next to the store
+    # the default name: in bp-runs/, never next to the store (datasets/ is tracked)
     result = bp("plot", shifting_store, "--run", 0)
     assert result.exit_code == 0, result.output
-    assert (shifting_store.parent / "shift-run-0000.png").exists()
+    assert (tmp_path / "bp-runs" / "shift-run-0000.png").exists()
 
 
 def test_plot_throws_resimulates_paths(shifting_store, tmp_path):

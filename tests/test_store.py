@@ -668,3 +668,38 @@ def test_a_writer_killed_while_creating_a_store_leaves_no_hidden_file_behind(tmp
     finally:
         living.kill()
         living.wait()
+
+
+def test_append_many_stores_what_appending_one_by_one_stores(tmp_path):
+    """A batch written in one append_many reads back exactly as the same rollouts appended one at a time."""
+    batch = [make_rollout(i) for i in range(12)]  # every status, bounces, flags, some trajectories
+    one, many = tmp_path / "one.h5", tmp_path / "many.h5"
+    with RolloutStore.create_run(one, **RUN_KW) as run:
+        for k, r in enumerate(batch[:5]):
+            run.append(r, iteration=0, sample=k)
+        for k, r in enumerate(batch[5:]):
+            run.append(r, iteration=1, sample=k)
+    with RolloutStore.create_run(many, **RUN_KW) as run:
+        run.append_many(batch[:5], iteration=0)
+        run.append_many([], iteration=1)
+        run.append_many(batch[5:], iteration=1, samples=range(7))
+        assert run.n_rollouts == 12
+    with open_store(one) as a, open_store(many) as b:
+        assert a.rollouts(with_trajectories=True) == b.rollouts(with_trajectories=True) == batch
+        for key, value in a.arrays().items():
+            other = b.arrays()[key]
+            assert np.array_equal(value, other, equal_nan=value.dtype.kind == "f"), key
+
+
+def test_append_many_writes_nothing_of_a_batch_with_a_bad_rollout(tmp_path):
+    path = tmp_path / "s.h5"
+    bad = make_rollout(1).replace(reward=1.5)
+    with RolloutStore.create_run(path, **RUN_KW) as run:
+        run.append_many([make_rollout(0)], iteration=0)
+        with pytest.raises(StoreError, match="reward 1.5"):
+            run.append_many([make_rollout(2), bad], iteration=1)
+        with pytest.raises(ValueError, match="2 rollouts but 1 sample"):
+            run.append_many([make_rollout(2), make_rollout(3)], iteration=1, samples=[0])
+        assert run.n_rollouts == 1
+    with open_store(path) as store:
+        assert store.rollouts(with_trajectories=True) == [make_rollout(0)]

@@ -19,6 +19,8 @@ bit, with any number of workers.
 
 from __future__ import annotations
 
+import itertools
+
 import json
 import time
 from dataclasses import dataclass, field
@@ -53,6 +55,9 @@ class _Recorder:
 
     def append(self, rollout, *, iteration: int, sample: int) -> None:
         self.rows.append((rollout, iteration, sample))
+
+    def append_many(self, rollouts, *, iteration: int) -> None:
+        self.rows.extend((r, iteration, k) for k, r in enumerate(rollouts))
 
 
 def run_trial(trial: Trial, simulator: str = "drake") -> dict[str, Any]:
@@ -100,8 +105,9 @@ def _write_trial(store_path: Path, result: dict[str, Any], spec: BenchSpec) -> s
     extra = dict(meta.pop("extra", {}) or {})
     extra["bench"] = {"trial": trial.to_dict(), "spec": spec.fingerprint(), "seconds": round(result["seconds"], 3)}
     with RolloutStore.create_run(store_path, extra=extra, **meta) as writer:
-        for rollout, iteration, sample in result["rows"]:
-            writer.append(rollout, iteration=iteration, sample=sample)
+        for iteration, rows in itertools.groupby(result["rows"], key=lambda row: row[1]):  # one write per batch
+            rows = list(rows)
+            writer.append_many([r for r, _, _ in rows], iteration=iteration, samples=[k for _, _, k in rows])
         return writer.run_id
 
 
