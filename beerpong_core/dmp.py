@@ -38,8 +38,8 @@ Choices the paper leaves open or prints garbled, made here and configurable:
 * **Integration.**  The paper integrated with Bogacki-Shampine RK23.  We use
   the exact zero-order-hold discretisation of the linear transformation
   system (``scipy.linalg.expm``) at the controller's step and run the
-  resulting linear recurrence with :func:`scipy.signal.lfilter` (C speed, no
-  per-step Python).  The phase ``x(t) = exp(-alpha_x t / tau)`` is exact; the
+  resulting linear recurrence with SciPy's ``lfilter`` kernel (C speed, no
+  per-step Python; :func:`_recurrence` says how it is loaded).  The phase ``x(t) = exp(-alpha_x t / tau)`` is exact; the
   forcing term is held constant over each step, so the result differs from a
   continuous solution by O(dt) (a test bounds it).
 
@@ -58,7 +58,6 @@ from typing import Sequence
 
 import numpy as np
 from scipy.linalg import expm
-from scipy.signal import lfilter, lfiltic
 
 from .errors import ConfigError
 
@@ -164,8 +163,7 @@ class DMP:
             e[0], e[1] = cvec @ s0, cvec @ s1
             if n_steps >= 2:
                 v = n1 * u[1:-1] + n0 * u[:-2]  # (n - 2,)
-                zi = lfiltic([1.0], a, [e[1], e[0]])
-                e[2:] = lfilter([1.0], a, v, zi=zi)[0]
+                e[2:] = _recurrence(a, v, e[1], e[0])
             out.append(e[: n_steps + 1])
         err, yd = out
         k = c.alpha_y * c.beta_y / c.tau**2
@@ -277,3 +275,57 @@ def paper_initial_parameters(rng: np.random.Generator, n_basis: int = 4) -> np.n
     e = rng.uniform(-0.5, 0.5, size=3 + 3 * n_basis)
     goals = np.array([1.25, 1.2, 0.0]) + np.array([0.2, 0.2, 0.4]) * e[:3]
     return np.concatenate([goals, e[3:]])
+
+
+def _recurrence(a: np.ndarray, v: np.ndarray, e1: float, e0: float) -> np.ndarray:
+    """``e_k = v_k - a_1 e_{k-1} - a_2 e_{k-2}`` from ``e_{-1} = e1``, ``e_{-2} = e0``: (n,) for ``v`` (n,).
+
+    Exactly ``scipy.signal.lfilter([1], a, v, zi=lfiltic([1], a, [e1, e0]))[0]``,
+    bit for bit (``tests/test_dmp.py`` compares them): the initial state is
+    lfiltic's own arithmetic, and the filter is lfilter's own C kernel,
+    ``scipy.signal._sigtools._linear_filter``, loaded by path.  ``import
+    scipy.signal`` costs 1.3 s on this project's machine (it imports
+    scipy.stats), and every ``bp`` command that throws paid it for this one
+    kernel.  Where the kernel cannot be loaded so (another SciPy layout),
+    ``scipy.signal`` is imported as usual.
+    """
+    y = np.asarray([e1, e0], dtype=float)
+    zi = np.zeros(2)
+    zi[0] -= np.sum(a[1:] * y[:2])  # lfiltic with b = [1], N = 2
+    zi[1] -= np.sum(a[2:] * y[:1])
+    kernel = _linear_filter()
+    if kernel is None:
+        from scipy.signal import lfilter
+
+        return lfilter([1.0], a, v, zi=zi)[0]
+    return kernel(np.atleast_1d(np.asarray([1.0])), np.atleast_1d(a), np.asarray(v), -1, zi)[0]
+
+
+@lru_cache(maxsize=1)
+def _linear_filter():
+    """SciPy's ``_linear_filter`` (lfilter's kernel) without importing ``scipy.signal``, or None."""
+    import importlib.machinery
+    import importlib.util
+    import os
+    import sys
+
+    import scipy
+
+    name = "scipy.signal._sigtools"
+    if name in sys.modules:
+        return getattr(sys.modules[name], "_linear_filter", None)
+    folder = os.path.join(os.path.dirname(scipy.__file__), "signal")
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = os.path.join(folder, "_sigtools" + suffix)
+        if not os.path.exists(path):
+            continue
+        try:
+            spec = importlib.util.spec_from_file_location(name, path)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+        except (ImportError, OSError, AttributeError):
+            return None
+        sys.modules[name] = module  # a later import scipy.signal finds its kernel loaded
+        return getattr(module, "_linear_filter", None)
+    return None
+

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
@@ -346,3 +347,29 @@ def test_property_rollout_is_finite_and_reaches_goal(goal, y0, weights, smooth, 
     # the error keeps shrinking over the last movement duration
     tail = np.abs(y[-int(tau / DT):] - goal)
     assert tail[-1] <= tail[0] + 1e-12
+
+
+@settings(max_examples=200, deadline=None)
+@given(a1=st.floats(-1.99, 1.99), a2=st.floats(0.0, 0.99), e1=st.floats(-10, 10), e0=st.floats(-10, 10),
+       v=hnp.arrays(np.float64, st.integers(1, 60), elements=st.floats(-100, 100)))
+def test_the_recurrence_is_lfilter_bit_for_bit(a1, a2, e1, e0, v):
+    from scipy.signal import lfilter, lfiltic
+
+    from beerpong_core.dmp import _recurrence
+
+    a = np.array([1.0, a1, a2])
+    expected = lfilter([1.0], a, v, zi=lfiltic([1.0], a, [e1, e0]))[0]
+    assert np.array_equal(_recurrence(a, v, e1, e0), expected)
+
+
+def test_lfilters_kernel_loads_without_scipy_signal(subprocess_env):
+    """The DMP's kernel comes without importing scipy.signal (1.3 s); if SciPy moved it, say so."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from beerpong_core.dmp import _linear_filter; k = _linear_filter(); "
+            "print(k is not None, 'scipy.signal' in sys.modules, 'scipy.stats' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env, check=True)
+    assert out.stdout.split() == ["True", "False", "False"], (
+        "scipy.signal._sigtools._linear_filter could not be loaded by path (a new SciPy layout?): the DMP falls "
+        "back to importing scipy.signal, 1.3 s slower; update beerpong_core.dmp._linear_filter")
