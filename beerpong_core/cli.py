@@ -361,13 +361,7 @@ def throw_cmd(params_file: str | None, init_seed: int | None, old_init_seed: int
         params = sim.initial_parameters(np.random.default_rng(seed))
         source = f"paper initialisation, seed {seed}"
     arr = _validate_cli_params(params, sim.n_params)
-    low, high = sim.parameter_bounds()
-    outside = np.flatnonzero((arr < low) | (arr > high))
-    if outside.size:
-        i = int(outside[0])
-        raise ConfigError(f"parameter {i} = {arr[i]:g} is outside the simulator's bounds [{low[i]:g}, {high[i]:g}]"
-                          + (f" (and {outside.size - 1} more)" if outside.size > 1 else ""),
-                          "give parameters within the bounds a learner searches (bp plugins lists the simulator)")
+    _check_bounds(sim, arr)
     cup_distance = sim.default_cup if cup is None else cup
     rollout = sim.simulate(arr, sim.cup_position(cup_distance), record_trajectory=trajectory)
     if as_json:
@@ -456,6 +450,19 @@ def simulator_of_run(metadata: dict):
         click.echo(f"warning: simulator {name!r} rebuilt from the stored configuration hashes "
                    f"{config_hash(sim.config())}, the run {stored}: this version of it differs", err=True)
     return sim
+
+
+def _check_bounds(sim, arr) -> None:
+    """A clean error for parameters outside the simulator's bounds (a user's file; a learner never gives them)."""
+    import numpy as np
+
+    low, high = sim.parameter_bounds()
+    outside = np.flatnonzero((arr < low) | (arr > high))
+    if outside.size:
+        i = int(outside[0])
+        raise ConfigError(f"parameter {i} = {arr[i]:g} is outside the simulator's bounds [{low[i]:g}, {high[i]:g}]"
+                          + (f" (and {outside.size - 1} more)" if outside.size > 1 else ""),
+                          "give parameters within the bounds a learner searches (bp plugins lists the simulator)")
 
 
 def _validate_cli_params(params: Any, n: int):
@@ -574,7 +581,7 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
     if (warm or model) and not quiet and getattr(exp.learner_, "fit_cache_", None) is not None:
         what = f"{len(exp.prior_)} rollouts from {len(warm)} file(s)" if warm else "the model file's rollouts"
         click.echo(f"warm start: {what}; fitting the models on them before the first throw "
-                   "(seconds; fits are cached for the next run)...", err=True)
+                   "(a few seconds unless the fits are cached)...", err=True)
     elif warm and not quiet:
         click.echo(f"warm start: {len(exp.prior_)} rollouts from {len(warm)} file(s)", err=True)
     out_path = Path(out) if out is not None else _default_out(learner_name)

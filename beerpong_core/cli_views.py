@@ -49,7 +49,7 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
       bp replay datasets/run42.h5 --run 2 --rollout 45 --png throw.png
       bp replay --params best.json --html throw.html      parameters from bp store best
     """
-    from .cli import _validate_cli_params, make_simulator, simulator_of_run, stored_rollout
+    from .cli import _check_bounds, _validate_cli_params, make_simulator, simulator_of_run, stored_rollout
 
     stored = None
     if store is not None:
@@ -72,6 +72,8 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
     else:
         raise ConfigError("nothing to replay", "give a STORE (bp replay bp-runs/osp.h5) or --params FILE")
     arr = _validate_cli_params(params, sim.n_params)
+    if stored is None:
+        _check_bounds(sim, arr)
     cup_position = sim.cup_position(cup_distance)
     html = None
     if html_out is not None:

@@ -133,6 +133,8 @@ def test_replay_user_errors(tmp_path, not_stores):
     assert_user_error(bp("replay", RUN42, "--run", 1, "--rollout", 999), "not one of run-0001's rows 0-49")
     assert_user_error(bp("replay", RUN42, "--params", tmp_path / "x.json"), "both given")
     assert_user_error(bp("replay", "--params", tmp_path / "x.json"), "does not exist")
+    (tmp_path / "far.json").write_text(json.dumps([9.0] * 15))
+    assert_user_error(bp("replay", "--params", tmp_path / "far.json"), "outside the simulator's bounds")
     assert_user_error(bp("replay", "--run", 1, "--params", REPO / "datasets" / "known_good.json"), "select a stored")
     for path, fragment in not_stores.values():
         assert_user_error(bp("replay", path), fragment)

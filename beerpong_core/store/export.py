@@ -43,8 +43,14 @@ def rollout_table(reader, run=None, learner: str | None = None, cup=None) -> dic
     the parameters, ``theta_<name>`` (names recorded with the run, else the
     index).  Missing values are NaN (numbers) or ``""`` (text).
     """
+    from .faults import _H5_ERRORS, _damaged
+
     rows: list[dict[str, Any]] = []
-    for info, _ in reader._select(run, learner, None):  # the matching runs, as rollouts() selects them
+    try:
+        selected = [info for info, _ in reader._select(run, learner, None)]  # the runs rollouts() would read
+    except _H5_ERRORS as exc:
+        raise _damaged(reader.path, exc) from None
+    for info in selected:
         arr = reader.arrays(run=info.run_id, cup=cup)  # index, iteration, sample (N,)
         rollouts = reader.rollouts(run=info.run_id, cup=cup)
         names = _parameter_names(dict(info.metadata), int(arr["parameters"].shape[1]))
