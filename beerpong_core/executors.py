@@ -74,8 +74,31 @@ class SerialExecutor:
         pass
 
 
-#: Tasks per worker a batch is cut into (see DaskExecutor).
-CHUNKS_PER_WORKER = 2
+#: Guided chunking (see :func:`chunk_bounds`): each task takes this fraction of the rollouts not yet
+#: handed out divided by the workers, so a batch is cut into a few long tasks first and single rollouts last.
+GUIDED_FRACTION = 0.5
+
+
+def chunk_bounds(n: int, n_workers: int, fraction: float = GUIDED_FRACTION) -> list[tuple[int, int]]:
+    """``[(start, stop)]``: ``n`` rollouts cut into tasks of decreasing size (guided self-scheduling).
+
+    A task takes ``ceil(fraction * left / n_workers)`` of the ``left``
+    rollouts not yet assigned, at least one: for 20 rollouts on 2 workers,
+    5, 4, 3, 2, 2, 1, 1, 1, 1.  Why: a batch is a barrier (the learner needs
+    all of it) and a throw costs 10 to 300 ms (a ball that lands in the cup
+    is integrated until it settles), so a few equal chunks leave one worker
+    idle while the other finishes an expensive one; one task per rollout
+    balances best but pays dask's overhead (measured here: 2.5 ms a task,
+    10 ms a batch) 20 times.  The small tasks at the end fill the gaps.
+    """
+    import math
+
+    bounds, start = [], 0
+    while start < n:
+        size = max(1, math.ceil(fraction * (n - start) / max(1, n_workers)))
+        bounds.append((start, min(n, start + size)))
+        start += size
+    return bounds
 
 _WORKER_SIMULATORS: dict[str, Any] = {}
 
@@ -115,6 +138,11 @@ QUIET_DASK = {
     "distributed.admin.system-monitor.gil.enabled": False,
     "distributed.worker.memory.monitor-interval": "1s",
 }
+#: The local cluster's scheduler hands a worker its next task only when it is free (dask's default, 1.1,
+#: gives a one-thread worker two at a time): a batch's last, short tasks then go to whichever worker
+#: finishes first instead of waiting behind a long one (measured, FD's 20 batches of 20 on 2 workers: a
+#: worker idle at the end of a batch for 0.8-1.0 s in all against 1.3 s).
+SCHEDULING = {"distributed.scheduler.worker-saturation": 1.0}
 #: :data:`QUIET_DASK` as the environment variables dask reads in a new process
 QUIET_WORKERS = {"DASK_" + k.upper().replace(".", "__").replace("-", "_"): str(v) for k, v in QUIET_DASK.items()}
 
@@ -124,8 +152,10 @@ def dask_client(n_workers: int, scheduler: str | None = None):
 
     The local cluster has ``n_workers`` single-threaded worker processes
     (:data:`SINGLE_THREADED`) with dask's bookkeeping turned down
-    (:data:`QUIET_DASK`), no dashboard, and its scheduler on a free port
-    (8787 may be another cluster's).
+    (:data:`QUIET_DASK`), a scheduler that gives a worker one task at a time
+    (:data:`SCHEDULING`), no dashboard, and its scheduler on a free port
+    (8787 may be another cluster's).  An existing cluster keeps its own
+    configuration.
     """
     import os
 
@@ -146,7 +176,7 @@ def dask_client(n_workers: int, scheduler: str | None = None):
     try:
         import dask
 
-        with dask.config.set(QUIET_DASK):  # the scheduler runs in this process: quiet too (read when it starts)
+        with dask.config.set({**QUIET_DASK, **SCHEDULING}):  # the scheduler runs in this process (read as it starts)
             cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
                                    dashboard_address=":0", silence_logs=40)
     finally:
@@ -162,12 +192,13 @@ class DaskExecutor:
     """Evaluates batches on dask.distributed: a ``LocalCluster`` of ``n_workers`` one-thread processes, or ``scheduler``.
 
     Each worker builds the simulator once (at start, before the first batch)
-    and reuses it.  A batch is cut into ``2 * n_workers`` chunks, one task
-    each (a task per rollout costs more in scheduling than a rollout takes);
-    the rollouts come back in the order asked.  A worker that dies is
-    replaced and its chunk run again (dask's own recovery, up to 3 times per
-    chunk); a chunk that kills workers every time ends the run with
-    :class:`ExecutorError`, the rollouts returned before it kept.
+    and reuses it.  A batch is cut into tasks of decreasing size
+    (:func:`chunk_bounds`), handed to the workers one at a time as they free
+    up (dask's queuing, :data:`SCHEDULING`); the rollouts come back in the
+    order asked.  A worker that dies is replaced and its chunk run again
+    (dask's own recovery, up to 3 times per chunk); a chunk that kills
+    workers every time ends the run with :class:`ExecutorError`, the
+    rollouts returned before it kept.
     """
 
     def __init__(self, spec: SimulatorSpec, n_workers: int, scheduler: str | None = None) -> None:
@@ -175,25 +206,35 @@ class DaskExecutor:
         self.n_workers = int(n_workers)
         self._client, self._cluster = dask_client(self.n_workers, scheduler)
         self._client.run(_build_on_worker, spec)  # every worker builds its simulator now, not in the first batch
+        self._previous_batch: list = []
 
     def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False,
             stop: Callable[[], bool] | None = None) -> list[Rollout]:
-        from distributed import KilledWorker
+        from distributed import KilledWorker, as_completed
 
         params, cups = np.asarray(params), np.asarray(cups)
         n = len(params)
         if n == 0:
             return []
-        bounds = np.linspace(0, n, min(n, CHUNKS_PER_WORKER * self.n_workers) + 1).astype(int)
-        futures = [self._client.submit(_simulate_chunk, self.spec, params[a:b], cups[a:b], record_trajectory,
-                                       pure=False) for a, b in zip(bounds[:-1], bounds[1:])]
+        bounds = chunk_bounds(n, self._workers())
+        futures = self._client.map(_simulate_chunk, [self.spec] * len(bounds), [params[a:b] for a, b in bounds],
+                                   [cups[a:b] for a, b in bounds], [record_trajectory] * len(bounds),
+                                   pure=False)  # one message to the scheduler for the whole batch
+        # the last batch's futures are released only now: releasing them sends the scheduler a message, and the
+        # client's next message (this batch) then waits out its 10 ms batching interval (measured: 14 ms from
+        # submitting a batch to its first task starting, 4.7 ms this way)
+        self._previous_batch = futures
+        done: dict[str, list[Rollout]] = {}
         out: list[Rollout] = []
         try:
-            for fut in futures:  # in order; after a stop, keep what has finished and drop the rest
-                if stop is not None and stop() and not fut.done():
+            # results fetched as they finish, in the background (one round trip a result costs 2-3 ms here)
+            for fut, chunk in as_completed(futures, with_results=True):
+                done[fut.key] = chunk
+                if stop is not None and stop():
                     break
-                out.extend(fut.result())
+            out = _in_order(futures, done)
         except KilledWorker:
+            out = _in_order(futures, done)
             raise ExecutorError(
                 f"a chunk of a batch of {n} rollouts killed the dask workers that ran it, again and again (out "
                 f"of memory, or a crash in the simulator): the {n - len(out)} rollouts of that batch not yet "
@@ -207,10 +248,26 @@ class DaskExecutor:
                     fut.cancel()
         return out
 
+    def _workers(self) -> int:
+        """Workers now (an existing cluster may have more or fewer than asked for)."""
+        known = len(self._client.scheduler_info().get("workers", {}))  # the client's cached view, no round trip
+        return known or self.n_workers
+
     def close(self) -> None:
+        self._previous_batch = []
         self._client.close()
         if self._cluster is not None:
             self._cluster.close()
+
+
+def _in_order(futures: list, done: dict[str, list[Rollout]]) -> list[Rollout]:
+    """The rollouts of the chunks finished so far, in the order asked, up to the first chunk not finished."""
+    out: list[Rollout] = []
+    for fut in futures:
+        if fut.key not in done:
+            break
+        out.extend(done[fut.key])
+    return out
 
 
 def make_executor(spec: SimulatorSpec | None, simulator, workers: int,

@@ -54,11 +54,11 @@ def test_quick_static_bench_writes_store_summary_figures_and_report(tmp_path, su
     wall = time.perf_counter() - t0
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)  # stdout is one JSON document; progress went to stderr
-    assert "[6/6]" in result.stderr and "ETA" in result.stderr
-    assert set(summary["learners"]) == {"fd", "power", "osp"} and summary["stored_trials"] == 6
-    for name, n in (("fd", 40), ("power", 40), ("osp", 12)):
+    assert "[18/18]" in result.stderr and "ETA" in result.stderr
+    assert set(summary["learners"]) == {"fd", "power", "osp"} and summary["stored_trials"] == 18
+    for name, n in (("fd", 160), ("power", 100), ("osp", 25)):
         s = summary["learners"][name]
-        assert s["trials_done"] == 2 and s["rollouts"] == n and len(s["success_fraction"]) == n
+        assert s["trials_done"] == 6 and s["rollouts"] == n and len(s["success_fraction"]) == n
         assert all(0.0 <= x <= 1.0 for x in s["reward_mean"])
         assert [t["cup"] for t in s["trials"]] == [t["cup"] for t in summary["learners"]["fd"]["trials"]]
     assert json.loads((out / "summary.json").read_text())["learners"] == summary["learners"]
@@ -67,7 +67,7 @@ def test_quick_static_bench_writes_store_summary_figures_and_report(tmp_path, su
         assert f"({png})" in (out / "report.md").read_text()
     with open_store(out / "rollouts.h5") as store:
         runs = store.runs()
-    assert len(runs) == 6 and all(r.closed for r in runs)
+    assert len(runs) == 18 and all(r.closed for r in runs)
     assert {r.metadata["learner"] for r in runs} == {"fd", "power", "osp"}
     assert wall < 180, f"--quick took {wall:.0f} s; it must stay within 3 minutes"
 

@@ -33,6 +33,8 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import given
+from hypothesis import strategies as st
 
 from beerpong_core.testing import assert_user_error, last_json
 from beerpong_core.cli import cli
@@ -455,6 +457,39 @@ def test_two_workers_give_the_serial_rollouts_in_order(tmp_path):
         np.testing.assert_array_equal(ca[k], cb[k])
     for k in ("best_reward", "successes", "first_success", "final_mean_reward"):
         assert s1[k] == s2[k]
+
+
+@given(n=st.integers(0, 500), workers=st.integers(1, 16))
+def test_chunk_bounds_cover_the_batch_in_order_in_shrinking_tasks(n, workers):
+    from beerpong_core.executors import chunk_bounds
+
+    bounds = chunk_bounds(n, workers)
+    assert bool(bounds) == (n > 0)
+    assert [a for a, _ in bounds] == [0, *(b for _, b in bounds[:-1])][: len(bounds)]  # contiguous, in order
+    assert (bounds[-1][1] if bounds else 0) == n
+    sizes = [b - a for a, b in bounds]
+    assert all(s >= 1 for s in sizes) and sizes == sorted(sizes, reverse=True)
+    if n >= 2 * workers:
+        assert sizes[-workers:] == [1] * workers  # the last tasks are single rollouts, to fill the gaps
+
+
+def test_a_stop_returns_the_batch_s_finished_prefix_in_order():
+    """DaskExecutor.map on a real LocalCluster: in order and equal to the serial rollouts, whole or (stopped) a prefix."""
+    from beerpong_core.executors import DaskExecutor, SerialExecutor, SimulatorSpec
+    from beerpong_core.plugins import get_registry
+
+    sim = get_registry().get("simulators", "drake").factory()
+    params = np.array([sim.initial_parameters(np.random.default_rng(seed)) for seed in range(8)])  # (8, 15)
+    cups = np.repeat(sim.cup_position(3.0)[None, :], len(params), axis=0)  # (8, 3)
+    serial = SerialExecutor(sim).map(params, cups)
+    executor = DaskExecutor(SimulatorSpec("drake"), 2)
+    try:
+        assert executor.map(params, cups) == serial
+        stopped = executor.map(params, cups, stop=lambda: True)  # stop asked from the start
+        assert len(stopped) < len(serial) and stopped == serial[: len(stopped)]
+        assert executor.map(params, cups) == serial  # the cancelled tasks left nothing behind
+    finally:
+        executor.close()
 
 
 # ----------------------------------------------------------------- warm start

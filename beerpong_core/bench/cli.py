@@ -48,7 +48,7 @@ def _common(f):
         click.option("--workers", type=int, default=None, show_default="the machine's cores", help="Local dask workers."),
         click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Use this dask scheduler's workers instead."),
         click.option("--resume", is_flag=True, help="Continue the bench in --out: run only the trials not stored yet."),
-        click.option("--quick", is_flag=True, help="A miniature of the protocol (2 trials, short budgets), minutes at most."),
+        click.option("--quick", is_flag=True, help="A miniature of the protocol (static: 6 trials, short budgets; shifting: 2), minutes at most."),
         click.option("-q", "--quiet", is_flag=True, help="No progress lines."),
         click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document on stdout."),
     ]

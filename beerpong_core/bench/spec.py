@@ -154,12 +154,20 @@ class BenchSpec:
 
 
 def quick_spec(kind: str, learners: Sequence[str] | None = None, seed: int = 0, **overrides: Any) -> BenchSpec:
-    """The miniature of the protocol behind ``--quick``: 2 trials, short budgets, FD, PoWER and OSP at least."""
+    """The miniature of the protocol behind ``--quick``: FD, PoWER and OSP at least, few trials, short budgets.
+
+    Static: 6 trials; FD 8 updates (160 rollouts), PoWER 10 (100), OSP 25
+    iterations, any other learner 10 updates: long enough for every learner
+    to succeed (seed 0: 6 of 6 trials each; median first success OSP 8,
+    PoWER 14, FD 26), and about 70 s of trials on a 2-core machine, so that
+    the ~5 s a bench spends on starting and on its figures is a small part.
+    Shifting: OSP, 2 trials of 20 rollouts, the cup moving every 5.
+    """
     if kind == "static":
         names = tuple(learners) if learners else ("fd", "power", "osp")
-        budgets = {"fd": 2, "power": 4, "osp": 12}
-        spec = dict(kind="static", learners=names, trials=2, seed=seed,
-                    budget_updates={k: budgets.get(k, 3) for k in names})
+        budgets = {"fd": 8, "power": 10, "osp": 25}
+        spec = dict(kind="static", learners=names, trials=6, seed=seed,
+                    budget_updates={k: budgets.get(k, 10) for k in names})
     else:
         spec = dict(kind="shifting", learners=tuple(learners) if learners else ("osp",), trials=2, seed=seed,
                     rollouts=20, every=5)
