@@ -625,8 +625,8 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
         click.echo(json.dumps(summary))
     else:
         first = summary["first_success"]
-        updates = summary["updates"]
-        click.echo(f"{summary['rollouts']} rollouts, {updates} update{'s' if updates != 1 else ''} in "
+        updates, n = summary["updates"], summary["rollouts"]
+        click.echo(f"{n} rollout{'s' if n != 1 else ''}, {updates} update{'s' if updates != 1 else ''} in "
                    f"{summary['seconds']:.1f} s{' (interrupted)' if result.interrupted else ''}")
         click.echo(f"first success: {'rollout ' + str(first) if first else 'none'}; successes: {summary['successes']}"
                    f" ({summary['safe_successes']} within every joint and torque limit)")

@@ -420,6 +420,9 @@ def test_learn_json_is_one_document_with_the_progress_bar_on_and_says_why_reward
     assert text.exit_code == 0, text.output
     assert "every one of the 20 throws scored below 1e-4" in text.output and "best parameters: [" in text.output
     assert "1 update in" in text.output
+    one = CliRunner().invoke(cli, ["learn", "--plugin", "fd", "--rollouts", "1", "--out", str(out), "--quiet"])
+    assert one.exit_code == 0, one.output
+    assert one.output.startswith("1 rollout, 1 update in "), one.output
 
 
 def test_store_info_has_a_header_the_cups_successes_and_json():
