@@ -14,6 +14,8 @@ handing out a batch:
 * ``guided``: :func:`beerpong_core.executors.chunk_bounds` (5, 4, 3, 2, 2, 1, 1, 1, 1);
 * ``single``: one rollout a task, to whichever worker is free first;
 * ``clairvoyant``: the longest first (LPT), which needs the costs in advance;
+* ``pull_1ms``: one task per worker taking rollouts one by one from a shared
+  queue, each take costing 1 ms (a dask ``Queue.get``, measured);
 
 and how far 2 independent processes scale on this machine (the same 150
 throws in each, at once, against one alone).  ``--repeats`` runs of each;
@@ -46,13 +48,14 @@ def bounds(costs: np.ndarray, iteration: np.ndarray) -> dict[str, float]:
     from beerpong_core.executors import chunk_bounds
 
     total = float(costs.sum())
-    spans = {"contiguous_4": 0.0, "guided": 0.0, "single": 0.0, "clairvoyant": 0.0}
+    spans = {"contiguous_4": 0.0, "guided": 0.0, "single": 0.0, "clairvoyant": 0.0, "pull_1ms": 0.0}
     for k in np.unique(iteration):
         c = costs[iteration == k]  # (n_batch,)
         spans["contiguous_4"] += makespan([p.sum() for p in np.array_split(c, 4)])
         spans["guided"] += makespan([c[a:b].sum() for a, b in chunk_bounds(len(c), 2)])
         spans["single"] += makespan(list(c))
         spans["clairvoyant"] += makespan(sorted(c, reverse=True))
+        spans["pull_1ms"] += makespan(list(c + 0.001))
     return {k: round(total / v, 3) for k, v in spans.items()}
 
 
