@@ -435,13 +435,14 @@ def stored_rollout(path: str, run: str | None, row: str | None, what: str = "") 
 
 def simulator_of_run(metadata: dict):
     """The simulator a stored run was recorded with, rebuilt from its stored configuration."""
+    from .executors import SimulatorSpec
     from .store.layout import config_hash
 
-    name = str(metadata.get("simulator", "drake"))
+    spec = SimulatorSpec.of_run(metadata)
+    name = spec.name
     entry = _registry().get("simulators", name)
-    config = metadata.get("simulator_config") or {}
     try:
-        sim = entry.factory(**config)
+        sim = entry.factory(**spec.options)
     except (TypeError, ValueError, BeerpongError) as exc:
         raise ConfigError(f"simulator {name!r} cannot be rebuilt from the run's stored configuration: {exc}",
                           "install the simulator version the run was recorded with (bp store info names it)") from None

@@ -42,6 +42,11 @@ class SimulatorSpec:
     name: str
     options: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def of_run(cls, metadata: dict[str, Any]) -> "SimulatorSpec":
+        """The simulator a stored run was recorded with: its metadata's ``simulator`` and ``simulator_config``."""
+        return cls(str(metadata.get("simulator", "drake")), dict(metadata.get("simulator_config") or {}))
+
     def build(self):
         from .plugins import get_registry
 

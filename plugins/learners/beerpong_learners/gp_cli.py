@@ -90,12 +90,11 @@ def _why_not_in_model(r) -> str:
 def _task_of_run(metadata: dict):
     """The Task of the simulator a run was recorded with (None when it cannot be rebuilt here)."""
     from beerpong_core.errors import BeerpongError
-    from beerpong_core.plugins import get_registry
+    from beerpong_core.executors import SimulatorSpec
     from beerpong_core.task import task_of
 
     try:
-        entry = get_registry().get("simulators", str(metadata.get("simulator", "drake")))
-        return task_of(entry.factory(**(metadata.get("simulator_config") or {})))
+        return task_of(SimulatorSpec.of_run(metadata).build())
     except (BeerpongError, TypeError, ValueError):
         return None
 
