@@ -158,9 +158,10 @@ def quick_spec(kind: str, learners: Sequence[str] | None = None, seed: int = 0, 
 
     Static: 6 trials; FD 8 updates (160 rollouts), PoWER 10 (100), OSP 25
     iterations, any other learner 10 updates: long enough for every learner
-    to succeed (seed 0: 6 of 6 trials each; median first success OSP 8,
-    PoWER 14, FD 26), and about 70 s of trials on a 2-core machine, so that
-    the ~5 s a bench spends on starting and on its figures is a small part.
+    to succeed in most trials (seed 0: 6 of 6 each, median first success
+    OSP 8, PoWER 14, FD 26; seed 1: PoWER 5 of 6), and about 70 s of trials
+    on a 2-core machine, so that the ~5 s a bench spends on starting and on
+    its figures is a small part.
     Shifting: OSP, 2 trials of 20 rollouts, the cup moving every 5.
     """
     if kind == "static":
