@@ -695,3 +695,45 @@ def test_a_throw_over_a_joint_limit_is_no_success_even_when_the_ball_lands_in_th
     assert flagged.status == "joint_limit" and "velocity_exceeded" in flagged.flags
     assert flagged.bounces == ok.bounces and flagged.final_position.tolist() == ok.final_position.tolist()
     assert not flagged.success and not flagged.safe and flagged.reward == ok.reward
+
+
+def test_the_bounce_search_s_caches_change_no_rollout(drake_sim, monkeypatch):
+    """The bounce search runs every 10 ms chunk; it evaluates only the dense output's new steps and names a contact
+    run once.  On run42's throws with the most bounces (rolls along the rim, into the cup and out), every field
+    equals the stored one and the one computed with nothing cached."""
+    from beerpong_core.store import open_store
+
+    with open_store(Path(__file__).resolve().parents[1] / "datasets" / "run42.h5") as store:
+        stored = sorted(store.rollouts(), key=lambda r: -r.n_bounces)[:3]
+    assert min(r.n_bounces for r in stored) >= 4
+    cached = [drake_sim.simulate(r.parameters, r.cup_position) for r in stored]
+    ball = drake_sim.ball
+    full_values = lambda dense: (np.asarray(dense.get_segment_times()),  # noqa: E731
+                                 dense.vector_values(np.asarray(dense.get_segment_times())))
+    monkeypatch.setattr(ball, "_step_values", full_values)
+    monkeypatch.setattr(ball, "_body_of_contact", ball._name_contact)
+    uncached = [drake_sim.simulate(r.parameters, r.cup_position) for r in stored]
+    for r, a, b in zip(stored, cached, uncached):
+        assert a.differences(b) == [] and a.differences(r) == []
+        assert a.bounces == b.bounces and a.end_time == b.end_time
+    assert any(r.success for r in cached) and any(r.bounces[1].body == "cup_rim" for r in cached)
+
+
+def test_a_ball_in_flight_feels_no_force_and_one_pressed_in_does(drake_sim):
+    """The force element skips the ball's own sphere (always in the distance query's answer) and every surface
+    farther than a radius: in flight inside the cup the force is exactly zero."""
+    from pydrake.math import RigidTransform
+
+    ball_phase, cfg = drake_sim.ball, drake_sim.sim_config
+    cup = drake_sim.cup_position(CUP)
+    plant, qctx = ball_phase.plant, ball_phase._query_context
+    ball_phase.cup_joint.set_translation(qctx, CUP)
+    for height, pressed in ((0.06, False), (cfg.cup_liquid_depth + cfg.ball_radius - 1e-4, True)):
+        p = cup + [0.0, 0.0, height]
+        plant.SetFreeBodyPose(qctx, ball_phase.ball, RigidTransform(p))
+        query = ball_phase._query_port.Eval(qctx)
+        assert any(h.distance < 0 for h in query.ComputeSignedDistanceToPoint(p, cfg.ball_radius))  # its own sphere
+        force, torque = ball_phase.contact.contact_forces(p, np.array([0.0, 0.5, -1.0]), np.zeros(3), query)
+        assert (force[2] > 0) == pressed
+        if not pressed:
+            assert force.tolist() == [0.0, 0.0, 0.0] and torque.tolist() == [0.0, 0.0, 0.0]

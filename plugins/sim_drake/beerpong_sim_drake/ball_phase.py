@@ -120,6 +120,10 @@ class BallPhase:
         # a context of its own for naming bounces: queries never touch the simulation's state
         self._query_root = self.diagram.CreateDefaultContext()
         self._query_context = plant.GetMyMutableContextFromRoot(self._query_root)
+        # Within one run, what the bounce search (called every chunk) has computed before: the states at a dense
+        # output's step times, by its start time, and the body each contact run touches, by its positions.
+        self._step_states: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._contact_names: dict[bytes, str] = {}
 
     # ------------------------------------------------------------------ scene
     def _register(self, body, pose: RigidTransform, shape, name: str, surface: SurfaceConfig, kind: str):
@@ -196,6 +200,8 @@ class BallPhase:
             cup_position: np.ndarray, t_end: float) -> BallResult:
         self.cup_joint.set_translation(self.plant_context, float(cup_position[1]))
         self.cup_joint.set_translation_rate(self.plant_context, 0.0)
+        self._step_states.clear()
+        self._contact_names.clear()
         t, p, v, w = float(t0), np.array(position, float), np.array(velocity, float), np.array(angular_velocity, float)
         rot = RotationMatrix()
         flights: list[tuple[float, float, np.ndarray, np.ndarray]] = []  # closed-form pieces (t_a, t_b, p_a, v_a)
@@ -338,11 +344,29 @@ class BallPhase:
         vel = nq + self.ball.floating_velocities_start_in_v()
         return slice(pos + 4, pos + 7), slice(vel + 3, vel + 6)
 
+    def _step_values(self, dense) -> tuple[np.ndarray, np.ndarray]:
+        """``(times (m,), states (n_state, m))``: the dense output at its step times.
+
+        The bounce search runs every chunk on the growing dense output of the
+        zone being integrated; only the steps added since the last call are
+        evaluated (and the last one again: it was the output's end and may
+        now be an inner breakpoint), the same numbers as evaluating them all.
+        """
+        times = np.asarray(dense.get_segment_times())  # (m,)
+        key = float(dense.start_time())
+        known = self._step_states.get(key)
+        if known is not None and 0 < known[0].size <= times.size and np.array_equal(known[0], times[:known[0].size]):
+            last = known[0].size - 1
+            states = np.hstack([known[1][:, :last], dense.vector_values(times[last:])])
+        else:
+            states = dense.vector_values(times)  # (n_state, m)
+        self._step_states[key] = (times, states)
+        return times, states
+
     def _contact_runs(self, dense) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
         """Step times (m,), ball positions (m, 3) and the (first, last) step index of each contact run."""
-        times = np.asarray(dense.get_segment_times())  # (m,)
+        times, states = self._step_values(dense)
         pos_rows, vel_rows = self._ball_rows()
-        states = dense.vector_values(times)  # (n_state, m)
         p = states[pos_rows].T  # (m, 3)
         v = states[vel_rows].T
         dt = np.diff(times)
@@ -385,6 +409,12 @@ class BallPhase:
 
     def _body_of_contact(self, positions: np.ndarray, cup_position: np.ndarray) -> str:
         """Name the body the ball touches at the first of ``positions`` (m, 3) where it touches one."""
+        key = np.concatenate([np.asarray(positions, float).ravel(), np.asarray(cup_position, float)]).tobytes()
+        if key not in self._contact_names:
+            self._contact_names[key] = self._name_contact(positions, cup_position)
+        return self._contact_names[key]
+
+    def _name_contact(self, positions: np.ndarray, cup_position: np.ndarray) -> str:
         for p_ball in positions:
             touching = self.touching(p_ball, cup_position)
             if touching:
