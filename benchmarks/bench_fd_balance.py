@@ -17,8 +17,9 @@ handing out a batch:
 * ``pull_1ms``: one task per worker taking rollouts one by one from a shared
   queue, each take costing 1 ms (a dask ``Queue.get``, measured);
 
-and how far 2 independent processes scale on this machine (the same 150
-throws in each, at once, against one alone).  ``--repeats`` runs of each;
+and how far 2 independent processes scale on this machine (all 400 throws
+in each, at once, against one alone): the ceiling of any 2-worker speed-up,
+whatever the scheduler.  ``--repeats`` runs of each;
 medians reported.
 """
 
@@ -84,7 +85,7 @@ def main() -> int:
     ap.add_argument("--_costs", nargs=2, help=argparse.SUPPRESS)  # internal: STORE OUT.npy, one process's timing
     args = ap.parse_args()
     if args._costs:
-        np.save(args._costs[1], throw_costs(Path(args._costs[0]), first=150))
+        np.save(args._costs[1], throw_costs(Path(args._costs[0])))
         return 0
     from beerpong_core.store import open_store
 
