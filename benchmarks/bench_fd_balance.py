@@ -14,6 +14,9 @@ handing out a batch:
 * ``guided``: :func:`beerpong_core.executors.chunk_bounds` (5, 4, 3, 2, 2, 1, 1, 1, 1);
 * ``single``: one rollout a task, to whichever worker is free first;
 * ``clairvoyant``: the longest first (LPT), which needs the costs in advance;
+* ``cost_model``: one rollout a task, in the order of a cost model fitted on
+  the batches before (``bench_self_scheduling.cost_order``: the predicted
+  longest first);
 * ``pull_1ms``: one task per worker taking rollouts one by one from a shared
   queue, each take costing 1 ms (a dask ``Queue.get``, measured);
 
@@ -45,13 +48,18 @@ def makespan(tasks: list[float], workers: int = 2) -> float:
     return max(loads)
 
 
-def bounds(costs: np.ndarray, iteration: np.ndarray) -> dict[str, float]:
+def bounds(costs: np.ndarray, iteration: np.ndarray, params: np.ndarray) -> dict[str, float]:
     from beerpong_core.executors import chunk_bounds
 
     total = float(costs.sum())
-    spans = {"contiguous_4": 0.0, "guided": 0.0, "single": 0.0, "clairvoyant": 0.0, "pull_1ms": 0.0}
+    from bench_self_scheduling import cost_order
+
+    spans = {"contiguous_4": 0.0, "guided": 0.0, "single": 0.0, "clairvoyant": 0.0, "cost_model": 0.0, "pull_1ms": 0.0}
     for k in np.unique(iteration):
         c = costs[iteration == k]  # (n_batch,)
+        before = np.flatnonzero(iteration < k)
+        order = cost_order([(params[i], costs[i]) for i in before], params[iteration == k])
+        spans["cost_model"] += makespan(list(c[order]))
         spans["contiguous_4"] += makespan([p.sum() for p in np.array_split(c, 4)])
         spans["guided"] += makespan([c[a:b].sum() for a, b in chunk_bounds(len(c), 2)])
         spans["single"] += makespan(list(c))
@@ -94,7 +102,8 @@ def main() -> int:
         subprocess.run([sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "400",
                         "--seed", "0", "--quiet", "--out", str(store)], check=True)
         with open_store(store) as s:
-            iteration = s.arrays()["iteration"]
+            a = s.arrays()
+            iteration, params = a["iteration"], a["parameters"]  # (400,), (400, 15)
         runs, pairs = [], []
         for rep in range(args.repeats):
             costs = throw_costs(store)
@@ -106,7 +115,7 @@ def main() -> int:
                          # a sample's cost against the same sample's in the batch before: can costs be foreseen?
                          "correlation_with_previous_batch": round(float(np.corrcoef(by_batch[:-1].ravel(),
                                                                                     by_batch[1:].ravel())[0, 1]), 3),
-                         "speedup_bound": bounds(costs, iteration)})
+                         "speedup_bound": bounds(costs, iteration, params)})
             print(json.dumps(runs[-1]), flush=True)
             me = [sys.executable, __file__, "--_costs", str(store)]
             alone = Path(tmp) / "alone.npy"
