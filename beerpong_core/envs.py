@@ -125,13 +125,9 @@ class BeerpongEnv(gym.Env):
 
         rollouts = [self.last_rollout_] if self.last_rollout_ is not None else []
         cup = self._cup_distance
-        fig = plots.side_view(rollouts, self.task, title=None if cup is None else f"cup {cup:g} m")
-        if not rollouts and cup is not None:
-            plots._draw_cup(fig.axes[0], self.task, cup, float(self.simulator.cup_position(cup)[2]))
-        fig.canvas.draw()
-        image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()  # (h, w, 3) uint8
-        plots._pyplot().close(fig)
-        return image
+        cups = [self.simulator.cup_position(cup)] if cup is not None else []
+        fig = plots.side_view(rollouts, self.task, title=None if cup is None else f"cup {cup:g} m", cups=cups)
+        return plots.to_rgb_array(fig)  # (h, w, 3) uint8
 
 
 def _register() -> None:

@@ -23,7 +23,7 @@ import numpy as np
 from .rollout import Rollout
 from .task import Task
 
-__all__ = ["learning_curve", "save", "side_view"]
+__all__ = ["learning_curve", "save", "side_view", "to_rgb_array"]
 
 
 def _pyplot():
@@ -35,8 +35,12 @@ def _pyplot():
     return plt
 
 
-def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = None, labels: Sequence[str] | None = None):
-    """Ball paths (``ball_trajectory`` of each rollout) in the y-z plane, with table, cup and bounces."""
+def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = None, labels: Sequence[str] | None = None,
+              cups: Sequence[np.ndarray] = ()):
+    """Ball paths (``ball_trajectory`` of each rollout) in the y-z plane, with table, cup and bounces.
+
+    The cups drawn are the rollouts' and ``cups`` (positions (3,) more, e.g. the cup of a throw not yet made).
+    """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.2), layout="constrained")
     axis = task.distance_axis
@@ -58,9 +62,10 @@ def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = No
             if not many:
                 ax.annotate(f"{k + 1}", (b.position[axis], b.position[2]), textcoords="offset points", xytext=(0, 6),
                             ha="center", fontsize=8, color="tab:blue")
-    cups = sorted({round(float(r.cup_position[axis]), 4) for r in rollouts})
-    for cup_y in cups:
-        z0 = float(next(r.cup_position[2] for r in rollouts if round(float(r.cup_position[axis]), 4) == cup_y))
+    standing: dict[float, float] = {}  # cup distance (rounded) -> its inner bottom's height
+    for position in [r.cup_position for r in rollouts] + [np.asarray(c, dtype=float) for c in cups]:
+        standing.setdefault(round(float(position[axis]), 4), float(position[2]))
+    for cup_y, z0 in sorted(standing.items()):
         _draw_cup(ax, task, cup_y, z0)
         ys.append(cup_y)
     if task.table_y is not None and task.table_height is not None:
@@ -89,6 +94,14 @@ def _draw_cup(ax, task: Task, cup_y: float, z0: float) -> None:
     rb, rt, h = task.cup.bottom_radius, task.cup.top_radius, task.cup.height
     ax.plot([cup_y - rt, cup_y - rb, cup_y + rb, cup_y + rt], [z0 + h, z0, z0, z0 + h], color="tab:red", lw=2,
             label=None)
+
+
+def to_rgb_array(fig) -> np.ndarray:
+    """The figure rendered as an image (h, w, 3) of uint8, and closed."""
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()  # (h, w, 3)
+    _pyplot().close(fig)
+    return image
 
 
 def learning_curve(rollouts: Sequence[Rollout], *, title: str | None = None, target_axis: int = 1):

@@ -52,6 +52,20 @@ def test_one_step_is_one_rollout_of_the_simulator(env, drake_sim):
         env.step(theta)
 
 
+def test_before_a_throw_the_render_shows_the_cup_where_it_stands(env):
+    """After reset the picture is the scene alone: the table and the cup of the episode, at its distance."""
+    images = {}
+    for seed in (1, 2):
+        obs, _ = env.reset(seed=seed)
+        images[float(obs[0])] = env.render()
+    near, far = sorted(images)
+    assert far - near > 0.05  # two cups far enough apart to tell
+    a, b = images[near], images[far]
+    assert a.shape == b.shape and a.dtype == np.uint8
+    red = [np.flatnonzero(((im[..., 0] > 150) & (im[..., 1] < 80) & (im[..., 2] < 80)).any(axis=0)) for im in (a, b)]
+    assert red[0].size and red[1].size and red[0].mean() < red[1].mean()  # the nearer cup is drawn further left
+
+
 def test_actions_outside_the_bounds_are_clipped(env):
     env.reset(seed=0)
     high = env.action_space.high

@@ -47,17 +47,19 @@ def rollout_table(reader, run=None, learner: str | None = None, cup=None) -> dic
 
     rows: list[dict[str, Any]] = []
     try:
-        selected = [info for info, _ in reader._select(run, learner, None)]  # the runs rollouts() would read
+        for info, group in reader._select(run, learner, None):  # the runs rollouts() would read, each read once
+            if info.n_rollouts == 0:
+                continue
+            d = reader._read(group, ["cup_position", "iteration", "sample"], info.n_rollouts)
+            index = np.flatnonzero(reader._cup_mask(d["cup_position"][:, 1], cup))  # (n_selected,) rows in the run
+            rollouts = reader._run_rollouts(info, group, cup, False)
+            names = _parameter_names(dict(info.metadata), int(group["parameters"].shape[1]))
+            for k, r in zip(index, rollouts):
+                row = _row(info, r, int(k), int(d["iteration"][k]), int(d["sample"][k]))
+                row.update(zip(names, (float(x) for x in r.parameters)))
+                rows.append(row)
     except _H5_ERRORS as exc:
         raise _damaged(reader.path, exc) from None
-    for info in selected:
-        arr = reader.arrays(run=info.run_id, cup=cup)  # index, iteration, sample (N,)
-        rollouts = reader.rollouts(run=info.run_id, cup=cup)
-        names = _parameter_names(dict(info.metadata), int(arr["parameters"].shape[1]))
-        for k, r in enumerate(rollouts):
-            row = _row(info, r, int(arr["index"][k]), int(arr["iteration"][k]), int(arr["sample"][k]))
-            row.update(zip(names, (float(x) for x in r.parameters)))
-            rows.append(row)
     order = list(dict.fromkeys(name for row in rows for name in row)) or list(_row_names())
     return {name: [row.get(name, math.nan if name.startswith("theta_") else "") for row in rows] for name in order}
 
