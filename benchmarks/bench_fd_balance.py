@@ -68,6 +68,17 @@ def bounds(costs: np.ndarray, iteration: np.ndarray, params: np.ndarray) -> dict
     return {k: round(total / v, 3) for k, v in spans.items()}
 
 
+def fd_loop(tmp: str | Path) -> tuple[Path, dict[str, np.ndarray]]:
+    """``bp learn --plugin fd --rollouts 400 --seed 0`` stored in ``tmp``: the store's path and its arrays."""
+    from beerpong_core.store import open_store
+
+    store = Path(tmp) / "fd.h5"
+    subprocess.run([sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "400",
+                    "--seed", "0", "--quiet", "--out", str(store)], check=True)
+    with open_store(store) as s:
+        return store, s.arrays()
+
+
 def throw_costs(store: Path, first: int | None = None) -> np.ndarray:
     """Serial seconds of each stored throw, replayed in this process."""
     from beerpong_core.plugins import get_registry
@@ -95,15 +106,9 @@ def main() -> int:
     if args._costs:
         np.save(args._costs[1], throw_costs(Path(args._costs[0])))
         return 0
-    from beerpong_core.store import open_store
-
     with tempfile.TemporaryDirectory() as tmp:
-        store = Path(tmp) / "fd.h5"
-        subprocess.run([sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "400",
-                        "--seed", "0", "--quiet", "--out", str(store)], check=True)
-        with open_store(store) as s:
-            a = s.arrays()
-            iteration, params = a["iteration"], a["parameters"]  # (400,), (400, 15)
+        store, a = fd_loop(tmp)
+        iteration, params = a["iteration"], a["parameters"]  # (400,), (400, 15)
         runs, pairs = [], []
         for rep in range(args.repeats):
             costs = throw_costs(store)

@@ -28,12 +28,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import subprocess
 import sys
 import tempfile
 import time
 import uuid
-from pathlib import Path
 
 import numpy as np
 from distributed.diagnostics.plugin import SchedulerPlugin
@@ -112,16 +110,12 @@ def main() -> int:
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     from beerpong_core.executors import DaskExecutor, SerialExecutor, SimulatorSpec, _build_on_worker, dask_client
-    from beerpong_core.store import open_store
+    from bench_fd_balance import fd_loop
 
     spec = SimulatorSpec("drake")
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
-        store = Path(tmp) / "fd.h5"
-        subprocess.run([sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "400",
-                        "--seed", "0", "--quiet", "--out", str(store)], check=True)
-        with open_store(store) as s:
-            a = s.arrays()
+        _, a = fd_loop(tmp)
         batches = [(a["parameters"][a["iteration"] == k], a["cup_position"][a["iteration"] == k])
                    for k in np.unique(a["iteration"])]  # 20 x ((20, 15), (20, 3))
         serial_sim = spec.build()
