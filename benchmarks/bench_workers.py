@@ -37,22 +37,26 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--rollouts", type=int, default=400)
     ap.add_argument("--no-bench", action="store_true", help="skip bp bench static --quick")
+    ap.add_argument("--no-learn", action="store_true", help="skip bp learn")
+    ap.add_argument("--seed", type=int, default=0, help="the seed of both commands (their cups and initialisations)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     bp = [sys.executable, "-m", "beerpong_core.cli"]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeats):
-            for workers in (1, 2):
+            for workers in () if args.no_learn else (1, 2):
                 wall, out = timed([*bp, "learn", "--plugin", "fd", "--rollouts", str(args.rollouts), "--quiet", "--json",
-                                   "--workers", str(workers), "--out", str(Path(tmp) / f"fd{rep}-{workers}.h5")])
+                                   "--seed", str(args.seed), "--workers", str(workers),
+                                   "--out", str(Path(tmp) / f"fd{rep}-{workers}.h5")])
                 loop = json.loads(out)["seconds"]
                 rows.append({"what": "learn", "workers": workers, "repeat": rep, "loop_seconds": loop,
                              "wall_seconds": round(wall, 2)})
                 print(json.dumps(rows[-1]), flush=True)
             if not args.no_bench:
                 for workers in (1, 2):
-                    wall, _ = timed([*bp, "bench", "static", "--quick", "--quiet", "--workers", str(workers),
+                    wall, _ = timed([*bp, "bench", "static", "--quick", "--quiet", "--seed", str(args.seed),
+                                     "--workers", str(workers),
                                      "--out", str(Path(tmp) / f"bench{rep}-{workers}")])
                     rows.append({"what": "bench_quick", "workers": workers, "repeat": rep, "wall_seconds": round(wall, 2)})
                     print(json.dumps(rows[-1]), flush=True)
