@@ -16,6 +16,7 @@ from typing import Any
 
 import click
 
+from .comparison import DEFAULT_TOLERANCE, compare
 from .errors import ConfigError
 
 # cli.py adds these commands to the bp group; the helpers they share with bp throw and bp store are imported from
@@ -38,10 +39,18 @@ from .errors import ConfigError
               help="Write a self-contained 3-D animation (opens offline in a browser).")
 @click.option("--png", "png_out", type=click.Path(dir_okay=False), default=None,
               help="Write a side view (y-z) of the ball's path, the table, the cup and every bounce.")
+@click.option("--tolerance", type=click.FloatRange(min=0.0), default=DEFAULT_TOLERANCE, show_default=True,
+              help="Numbers within this of the stored ones (absolute up to 1, relative above) count as the same; "
+                   "the outcome (status, success, bounces) must be identical.")
 @click.option("--json", "as_json", is_flag=True, help="Print the re-simulated record and the comparison as JSON.")
 def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: bool, params_file: str | None,
-               cup: float | None, sim_name: str, html_out: str | None, png_out: str | None, as_json: bool) -> None:
+               cup: float | None, sim_name: str, html_out: str | None, png_out: str | None, tolerance: float,
+               as_json: bool) -> None:
     """Re-simulate one throw, compare it with the stored rollout, and draw it.
+
+    On the machine that recorded the store the replay is the same bit for bit; on another machine the last bits
+    of a float can differ (the CPU's SIMD and BLAS paths), so the comparison gives the largest difference per
+    field and whether the outcome changed: within --tolerance with the same outcome is the same throw.
 
     \b
     Examples:
@@ -84,9 +93,9 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         rollout, html = _quiet_drake(animate, arr, cup_position)
     else:
         rollout = sim.simulate(arr, cup_position, record_trajectory=True)
-    differences = None
+    comparison = None
     if stored is not None and cup is None:
-        differences = stored.differences(rollout)
+        comparison = compare(stored, rollout, tolerance)
     written = []
     if html is not None:
         Path(html_out).parent.mkdir(parents=True, exist_ok=True)
@@ -101,17 +110,23 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         plots.save(plots.side_view([rollout], task_of(sim), title=title), png_out)
         written.append(png_out)
     if as_json:
-        click.echo(json.dumps({"source": source, "rollout": rollout.to_dict(), "same_as_stored": (
-            None if differences is None else not differences), "differences": differences, "written": written}))
+        click.echo(json.dumps({"source": source, "rollout": rollout.to_dict(),
+                               "same_as_stored": None if comparison is None else comparison.same,
+                               "comparison": None if comparison is None else comparison.to_dict(),
+                               "written": written}))
         return
     click.echo(f"throw         {source}")
     click.echo(rollout.summary())
     if stored is not None and cup is not None:
         click.echo(f"compared      not compared: replayed at the cup {cup:g} m, stored at {stored.cup_position[1]:g} m")
-    elif differences is not None:
-        click.echo("compared      the same as the stored rollout, field for field" if not differences else
-                   "compared      differs from the stored rollout (stored -> replayed):\n"
-                   + "\n".join(f"                {d}" for d in differences))
+    elif comparison is not None:
+        first, *rest = comparison.lines()
+        click.echo(f"compared      {first}")
+        for line in rest:
+            click.echo(f"                {line}")
+        if not comparison.same:
+            for line in stored.differences(rollout):
+                click.echo(f"                {line}  (stored -> replayed)")
     for path in written:
         click.echo(f"wrote         {path}")
     if not written:
@@ -191,10 +206,17 @@ def plot_cmd(store: str, run_id: str | None, out: str | None, throws: bool, max_
         missing = [r for r in chosen if r.ball_trajectory is None]
         if missing:
             click.echo(f"re-simulating {len(missing)} throws for their paths...", err=True)
-        drawn = [r if r.ball_trajectory is not None else
-                 sim.simulate(r.parameters, r.cup_position, record_trajectory=True) for r in chosen]
-        fig = plots.side_view(drawn, task_of(sim), title=title + (f" ({len(drawn)} drawn, colour: rollout order)"
-                                                                  if len(drawn) > 1 else ""))
+        from .progress import ProgressLines
+
+        progress = ProgressLines(len(missing), "re-simulating")  # lines only when stderr is not a terminal
+        drawn = []
+        for r in chosen:
+            if r.ball_trajectory is None:
+                r = sim.simulate(r.parameters, r.cup_position, record_trajectory=True)
+                progress.rollout(r)
+            drawn.append(r)
+        fig = plots.side_view(drawn, task_of(sim), title=title + (f" ({len(drawn)} drawn)" if len(drawn) > 1 else ""),
+                              order=pick + 1)  # the colour bar's numbers: rollouts of the run, from 1
     else:
         fig = plots.learning_curve(rollouts, title=title)
     plots.save(fig, out)

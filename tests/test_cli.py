@@ -19,6 +19,7 @@ from click.testing import CliRunner
 
 from beerpong_core import __version__
 from beerpong_core.testing import assert_user_error
+from beerpong_core.comparison import assert_same
 from beerpong_core.cli import cli
 from beerpong_core.rollout import Rollout
 
@@ -365,6 +366,7 @@ def test_out_paths_that_cannot_be_a_store_are_a_clear_error(tmp_path):
 
 # ------------------------------------------------------------------ taking results out
 @pytest.mark.drake
+@pytest.mark.shipped_data
 def test_store_best_prints_what_bp_throw_replays(tmp_path):
     pytest.importorskip("pydrake")
     store = REPO / "datasets" / "run42.h5"
@@ -382,12 +384,14 @@ def test_store_best_prints_what_bp_throw_replays(tmp_path):
     thrown = CliRunner().invoke(cli, ["throw", "--params", str(path), "--json"])  # at the file's cup
     assert thrown.exit_code == 0, thrown.output
     again = json.loads(thrown.stdout)
-    assert again["reward"] == best["reward"] and again["cup_position"][1] == best["cup"]
+    assert again["cup_position"][1] == best["cup"] and again["parameters"] == best["parameters"]
+    assert_same(rollouts[best["row"]], Rollout.from_dict(again))
     assert_user_error(CliRunner().invoke(cli, ["store", "best", str(store), "--run", "9"]), "has no run '9'")
     assert_user_error(CliRunner().invoke(cli, ["store", "best", str(store), "--cup", "3.123"]), "holds no rollouts")
 
 
 @pytest.mark.drake
+@pytest.mark.shipped_data
 @pytest.mark.parametrize("cup", [2.0, 2.8, 3.6])
 def test_bp_throw_takes_the_known_good_throws_by_cup(cup):
     pytest.importorskip("pydrake")
@@ -443,7 +447,40 @@ def test_store_info_has_a_header_the_cups_successes_and_json():
             assert row["cups"] == sorted({round(float(r.cup_position[1]), 4) for r in rollouts})
 
 
+def test_store_info_columns_fit_long_learner_scenario_and_simulator_names(tmp_path):
+    """A plugin's names may be longer than 10 characters: every column is as wide as its longest entry."""
+    import numpy as np
+
+    from beerpong_core.store import RolloutStore
+
+    store = tmp_path / "long.h5"
+    for learner, scenario, simulator, n in (("cmaes-with-restarts", "far-cups-moving-every-5", "mujoco-wam-soft-cup", 3),
+                                             ("osp", "static", "drake", 12)):
+        with RolloutStore.create_run(store, learner=learner, learner_params={}, scenario=scenario, scenario_config={},
+                                     simulator=simulator, simulator_config={"name": simulator}, seed=0) as run:
+            for i in range(n):
+                run.append(Rollout(parameters=np.full(15, 0.01 * i), cup_position=np.array([0.0, 2.8 + 0.5 * (i % 2),
+                                                                                            0.8]),
+                                   reward=0.1 * (i % 10)), iteration=i, sample=0)
+    result = CliRunner().invoke(cli, ["store", "info", str(store)])
+    assert result.exit_code == 0, result.output
+    header, *rows = result.stdout.splitlines()
+    data = json.loads(CliRunner().invoke(cli, ["store", "info", str(store), "--json"]).stdout)["runs"]
+    assert len(rows) == len(data) == 2
+    for line, run in zip(rows, data):
+        for name, value in (("run", run["run"]), ("learner", run["learner"]), ("scenario", run["scenario"]),
+                            ("cups (m)", ", ".join(f"{c:g}" for c in run["cups"])), ("simulator", run["simulator"]),
+                            ("state", run["state"])):
+            start = header.index(name)  # left-aligned: each value starts under its heading
+            assert line[start:start + len(value)] == value and line[start - 1:start] in ("", " "), (name, line)
+        for name, value in (("rollouts", str(run["rollouts"])), ("successes", str(run["successes"])),
+                            ("best", f"{run['best_reward']:.3f}")):
+            end = header.index(name) + len(name)  # numbers: right-aligned under their heading
+            assert line[end - len(value):end] == value and line[end:end + 1] == " ", (name, line)
+
+
 @pytest.mark.drake
+@pytest.mark.shipped_data
 def test_bp_throw_from_a_store_replays_a_stored_row_or_the_best_throw():
     pytest.importorskip("pydrake")
     from beerpong_core.store import open_store
@@ -456,7 +493,8 @@ def test_bp_throw_from_a_store_replays_a_stored_row_or_the_best_throw():
         result = CliRunner().invoke(cli, ["throw", "--from", spec, "--json"])
         assert result.exit_code == 0, result.output
         record = json.loads(result.stdout)
-        assert record["parameters"] == expected.parameters.tolist() and record["reward"] == expected.reward
+        assert record["parameters"] == expected.parameters.tolist()
+        assert_same(expected, Rollout.from_dict(record))  # recorded on another machine: within the tolerance
     assert_user_error(CliRunner().invoke(cli, ["throw", "--from", f"{store}:2:999"]), "row '999'", "rows 0-49")
     assert_user_error(CliRunner().invoke(cli, ["throw", "--from", "nope.h5:1"]), "no store at 'nope.h5'")
     assert_user_error(CliRunner().invoke(cli, ["throw", "--from", str(store), "--seed", "1"]), "--from goes without")

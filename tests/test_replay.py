@@ -18,7 +18,9 @@ import pytest
 from click.testing import CliRunner
 
 from beerpong_core.cli import cli
+from beerpong_core.comparison import DEFAULT_TOLERANCE
 from beerpong_core.rollout import Rollout
+from beerpong_core.store import open_store
 from beerpong_core.testing import assert_user_error
 
 pytestmark = pytest.mark.drake
@@ -50,13 +52,21 @@ def shifting_store(tmp_path_factory):
     return path
 
 
+@pytest.mark.shipped_data
 def test_replay_of_a_stored_rollout_equals_it_and_draws_it(tmp_path):
     result = bp("replay", RUN42, "--run", 1, "--rollout", 28, "--png", tmp_path / "side.png", "--json")
     assert result.exit_code == 0, result.output
     out = json.loads(result.output)
-    assert out["same_as_stored"] is True and out["differences"] == []
+    # recorded on another machine: the same within the tolerance (bit for bit on the machine that recorded it)
+    comparison = out["comparison"]
+    assert out["same_as_stored"] is True and comparison["same"] and comparison["outcome_changes"] == []
+    assert comparison["tolerance"] == DEFAULT_TOLERANCE
+    assert all(d["absolute"] <= DEFAULT_TOLERANCE for d in comparison["largest_differences"].values())
     assert "run-0001 row 28" in out["source"]
     replayed = Rollout.from_dict(out["rollout"])
+    with open_store(RUN42) as store:
+        stored = store.rollouts(run="run-0001")[28]
+    assert comparison["identical"] == (stored.differences(replayed) == [])
     assert replayed.ball_trajectory is not None and len(replayed.ball_trajectory) > 100
     image = _png(tmp_path / "side.png")
     assert image.shape[0] > 300 and image.shape[1] > 600
@@ -73,21 +83,44 @@ def test_replay_at_another_cup_is_not_compared():
     assert "not compared" in result.output and "3 m" in result.output
 
 
-def test_replay_says_what_differs_from_a_changed_record(tmp_path, drake_sim):
-    from beerpong_core.store import RolloutStore, open_store
+def _stored_changed(path: Path, run: int, row: int, **changes) -> Path:
+    """A store at ``path`` holding run42's rollout ``run:row`` with ``changes``, under run42's simulator."""
+    from beerpong_core.store import RolloutStore
 
     with open_store(RUN42) as store:
-        info = store.runs()[1]
-        original = store.rollouts(run=info.run_id)[28]
-    forged = tmp_path / "forged.h5"
+        info = store.runs()[run]
+        original = store.rollouts(run=info.run_id)[row]
     m = info.metadata
-    with RolloutStore.create_run(forged, learner="osp", learner_params={}, scenario="static", scenario_config={},
-                                 simulator=m["simulator"], simulator_config=m["simulator_config"], seed=0) as run:
-        run.append(original.replace(reward=0.5, success=False), iteration=0, sample=0)
+    with RolloutStore.create_run(path, learner="osp", learner_params={}, scenario="static", scenario_config={},
+                                 simulator=m["simulator"], simulator_config=m["simulator_config"], seed=0) as writer:
+        writer.append(original.replace(**{k: f(original) if callable(f) else f for k, f in changes.items()}),
+                      iteration=0, sample=0)
+    return path
+
+
+def test_replay_says_what_differs_from_a_changed_record(tmp_path, drake_sim):
+    forged = _stored_changed(tmp_path / "forged.h5", 1, 28, reward=0.5, success=False)
     result = bp("replay", forged)
     assert result.exit_code == 0, result.output
-    assert "differs from the stored rollout" in result.output
+    assert "the rollout differs from the stored: 1 outcome change; reward beyond 0.0001" in result.output
     assert "reward: 0.5 -> 0.96" in result.output and "success: False -> True" in result.output
+
+
+@pytest.mark.shipped_data
+def test_replay_within_the_tolerance_is_the_same_throw_and_beyond_it_is_not(tmp_path):
+    """Another machine's last bits: a stored rollout 1e-8 off in its reward is the same throw within 1e-4,
+    with the largest difference named; with --tolerance 1e-12 it differs, the outcome still the same."""
+    nudged = _stored_changed(tmp_path / "nudged.h5", 2, 45, reward=lambda r: r.reward + 1e-8)
+    text = bp("replay", nudged)
+    assert text.exit_code == 0, text.output
+    assert "the rollout the same as stored within 0.0001: outcome identical, largest difference" in text.output
+    out = json.loads(bp("replay", nudged, "--json").output)
+    assert out["same_as_stored"] is True and out["comparison"]["identical"] is False
+    assert out["comparison"]["largest_differences"]["reward"]["absolute"] == pytest.approx(1e-8, rel=0.1)
+    strict = json.loads(bp("replay", nudged, "--json", "--tolerance", "1e-12").output)
+    assert strict["same_as_stored"] is False and strict["comparison"]["outcome_same"] is True
+    assert "beyond 1e-12" in bp("replay", nudged, "--tolerance", "1e-12").output
+    assert_user_error(bp("replay", nudged, "--tolerance", "-1"), "--tolerance")
 
 
 def test_replay_html_is_self_contained_and_renders_in_chromium(tmp_path):
@@ -115,6 +148,7 @@ def test_replay_html_is_self_contained_and_renders_in_chromium(tmp_path):
     assert red.sum() > 10, "no cup in the screenshot"
 
 
+@pytest.mark.shipped_data
 def test_replay_params_file_from_store_best(tmp_path):
     best = bp("store", "best", RUN42, "--cup", 2.7)
     assert best.exit_code == 0, best.output
@@ -160,6 +194,39 @@ def test_plot_throws_resimulates_paths(shifting_store, tmp_path):
     assert result.exit_code == 0, result.output
     assert "re-simulating 4 throws" in result.output
     _png(out)
+
+
+def _colour_bar_column(image: np.ndarray) -> np.ndarray | None:
+    """Indices into viridis (0-255) down the column of the image's right 15 % richest in viridis's colours, if one
+    holds them over half the image's height (a colour bar; the paths are drawn translucent, off viridis's curve)."""
+    import matplotlib
+
+    lut = np.asarray(matplotlib.colormaps["viridis"](np.linspace(0, 1, 256)))[:, :3]  # (256, 3)
+    right = image[:, int(image.shape[1] * 0.85):, :3]  # (h, w', 3)
+    distance = np.linalg.norm(right[..., None, :] - lut, axis=-1)  # (h, w', 256)
+    on_curve = distance.min(axis=-1) < 0.02  # (h, w')
+    column = int(on_curve.sum(axis=0).argmax())
+    if on_curve[:, column].sum() < 0.5 * image.shape[0]:
+        return None
+    return distance[on_curve[:, column], column].argmin(axis=-1)
+
+
+def test_plot_throws_off_a_terminal_prints_progress_and_keys_the_colours(shifting_store, tmp_path, subprocess_env):
+    """bp plot --throws as a subprocess, stderr a pipe: a line as the throws are re-simulated; its figure says
+    "colour: rollout order" no more, a colour bar says which colour is which rollout."""
+    import sys
+
+    out = tmp_path / "throws.png"
+    result = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "plot", str(shifting_store), "--throws",
+                             "--max-throws", "4", "-o", str(out)], capture_output=True, text=True, env=subprocess_env,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("re-simulating: ")]
+    assert lines and lines[-1].startswith("re-simulating: 4/4 rollouts (100 %) in ") and len(lines) <= 4, result.stderr
+    assert "best reward" in lines[-1] and "success" in lines[-1]
+    shades = _colour_bar_column(_png(out))
+    assert shades is not None, "no colour bar"
+    assert shades.min() < 20 and shades.max() > 235  # the whole of viridis, from the first rollout to the last
 
 
 def test_best_so_far_restarts_at_each_move():

@@ -19,6 +19,7 @@ pytest.importorskip("pydrake")
 
 import numpy as np  # noqa: E402
 
+from beerpong_core.comparison import assert_same  # noqa: E402
 from beerpong_core.errors import ConfigError  # noqa: E402
 from beerpong_core.protocols import Simulator  # noqa: E402
 from beerpong_core.reward import paper_reward  # noqa: E402
@@ -548,6 +549,7 @@ def test_known_good_file_matches_the_simulator_config(drake_sim):
                          "regenerate it with tools/find_throws.py")
 
 
+@pytest.mark.shipped_data
 @pytest.mark.parametrize("throw", _known_good_params())
 def test_known_good_throw_succeeds(drake_sim, throw):
     sim = drake_sim
@@ -697,10 +699,12 @@ def test_a_throw_over_a_joint_limit_is_no_success_even_when_the_ball_lands_in_th
     assert not flagged.success and not flagged.safe and flagged.reward == ok.reward
 
 
+@pytest.mark.shipped_data
 def test_the_bounce_search_s_caches_change_no_rollout(drake_sim, monkeypatch):
     """The bounce search runs every 10 ms chunk; it evaluates only the dense output's new steps and names a contact
     run once.  On run42's throws with the most bounces (rolls along the rim, into the cup and out), every field
-    equals the stored one and the one computed with nothing cached."""
+    equals the one computed with nothing cached, bit for bit, and the stored one (recorded on another machine:
+    within the tolerance, the outcome identical)."""
     from beerpong_core.store import open_store
 
     with open_store(Path(__file__).resolve().parents[1] / "datasets" / "run42.h5") as store:
@@ -714,7 +718,8 @@ def test_the_bounce_search_s_caches_change_no_rollout(drake_sim, monkeypatch):
     monkeypatch.setattr(ball, "_body_of_contact", ball._name_contact)
     uncached = [drake_sim.simulate(r.parameters, r.cup_position) for r in stored]
     for r, a, b in zip(stored, cached, uncached):
-        assert a.differences(b) == [] and a.differences(r) == []
+        assert a.differences(b) == []
+        assert_same(r, a)
         assert a.bounces == b.bounces and a.end_time == b.end_time
     assert any(r.success for r in cached) and any(r.bounces[1].body == "cup_rim" for r in cached)
 
