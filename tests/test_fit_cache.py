@@ -7,6 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from beerpong_learners import fit_cache
 from beerpong_learners.fit_cache import FitCache, default_cache_dir
@@ -44,9 +47,34 @@ def test_other_data_or_settings_miss(tmp_path):
     X, y = _data()
     cache = FitCache(tmp_path)
     _fit(cache, X, y)
-    _fit(cache, X, y + 1e-12)
+    _fit(cache, X, y + 1e-6)
     GaussianProcess(n_restarts=2, random_state=4, length_scale_prior=(0.7, 1.0)).fit(X, y, cache=cache)
     assert cache.hits == 0 and cache.misses == 3
+
+
+def test_a_key_ignores_the_last_bits_a_cpu_changes_and_sees_a_real_change():
+    """Another CPU's SIMD paths change a start point's last bits (log(mean(y**2)) = -2.2e-16 or 0.0): the same key."""
+    X, y = _data()
+    start = np.array([0.0, 1.354025100551105, 1.3540251005511053, -4.6, -5.25])
+    key = FitCache.key(X, y, {"a": 1}, start, 2)
+    drifted = np.array([-2.220446049250313e-16, 1.3540251005511048, 1.354025100551105, -4.6, -5.25])
+    assert FitCache.key(X, y, {"a": 1}, drifted, 2) == key
+    assert FitCache.key(X, np.nextafter(y, np.inf), {"a": 1}, start, 2) == key
+    assert FitCache.key(X, y, {"a": 1}, start + [0, 1e-6, 0, 0, 0], 2) != key
+    assert FitCache.key(X, y * (1 + 1e-7), {"a": 1}, start, 2) != key
+    assert FitCache.key(X[:-1], y[:-1], {"a": 1}, start, 2) != key
+    assert FitCache.key(X, y, {"a": 2}, start, 2) != key and FitCache.key(X, y, {"a": 1}, start, 3) != key
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, st.integers(1, 30), elements=st.floats(-1e6, 1e6, allow_subnormal=False)))
+def test_quantized_is_the_value_on_a_grid_finer_than_a_billionth_of_the_largest(a):
+    exponent, grid = fit_cache.quantized(a)
+    biggest = np.max(np.abs(a))
+    step = 2.0**exponent
+    assert step <= max(biggest, 1.0) * 10.0**-fit_cache.KEY_DIGITS or biggest == 0
+    assert biggest == 0 or step > biggest * 10.0**-fit_cache.KEY_DIGITS / 2
+    assert np.all(np.abs(grid * step - a) <= step / 2)
 
 
 def test_small_fits_are_not_cached(tmp_path):

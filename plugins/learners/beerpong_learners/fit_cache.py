@@ -1,14 +1,19 @@
-"""A cache of fitted GP hyperparameters, keyed by exactly what the fit saw.
+"""A cache of fitted GP hyperparameters, keyed by what the fit saw.
 
 Fitting a GP's hyperparameters (L-BFGS-B on the log marginal likelihood,
 with restarts) costs seconds on a few hundred points; a warm start refits the
 same stored data every time it is run.  :class:`FitCache` remembers the
 optimum of :meth:`GaussianProcess.fit` for a key made of the training data
-(the bytes of ``X`` and ``y``), the GP's constructor arguments (bounds,
-priors, fixed noise, seed of the restarts), the start point, the number of
-restarts and the fit code's version.  The same inputs give the same optimum,
-so a hit returns what the fit would have returned, bit for bit: a learner's
-results do not depend on whether the cache was warm.
+``X`` and ``y`` and the start point (each rounded to about nine significant
+digits of its largest value: :func:`quantized`), the GP's constructor
+arguments (bounds, priors, fixed noise, seed of the restarts), the number of
+restarts and the fit code's version.  On the machine that made an entry, the
+same inputs give the same optimum, so a hit returns what the fit would have
+returned, bit for bit: a learner's results do not depend on whether the cache
+was warm.  An entry made on another machine (a shipped file) is found though
+the start point's last bits differ there; it is the optimum of a start point
+within a billionth of this one's (what that changes in a warm start's first
+throw: ``docs/results.md``, "Reproducibility").
 
 Where it lives: ``$BEERPONG_CACHE_DIR/gp-fits/`` if set, else
 ``$XDG_CACHE_HOME/beerpong/gp-fits/``, else ``~/.cache/beerpong/gp-fits/``;
@@ -25,17 +30,40 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["FitCache", "MAX_ENTRIES", "MIN_POINTS", "default_cache_dir"]
+__all__ = ["FitCache", "MAX_ENTRIES", "MIN_POINTS", "default_cache_dir", "quantized"]
 
 MIN_POINTS = 100
 MAX_ENTRIES = 5000
-VERSION = 1  # bump when GaussianProcess's optimisation changes what a fit returns
+VERSION = 2  # bump when GaussianProcess's optimisation changes what a fit returns, or the key's form changes
+KEY_DIGITS = 9  # the keys' values are rounded to about this many significant digits of the largest (quantized)
+
+
+def quantized(a: np.ndarray, digits: int = KEY_DIGITS) -> tuple[int, np.ndarray]:
+    """``(e, n)``: ``a`` on a grid of step ``2**e``, the power of two nearest below ``10**-digits * max|a|``.
+
+    The cache's keys hash these integers, not the floats' bits.  A fit's inputs
+    computed on another CPU can differ in their last bits (numpy's and the C
+    library's SIMD paths): the start point derived from the data, e.g.
+    ``log(mean(y**2)) = -2.2e-16`` on one machine and ``0.0`` on another; on a
+    grid of ``1e-9`` times the largest value both are the same integer, so the
+    shipped fits of ``datasets/run42.gp-fits.json`` are found on any machine.  A
+    value that falls within its drift of a grid line's midpoint can still
+    round apart: a miss (the fit is computed), never a wrong hit, with a
+    probability of about ``drift / step`` per value (1e-7 for a drift of 1e-16).
+    """
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    biggest = float(np.max(np.abs(a))) if a.size else 0.0
+    if not math.isfinite(biggest):
+        raise ValueError("the GP's data are not finite")
+    exponent = math.floor(math.log2(biggest * 10.0**-digits)) if biggest > 0 else 0
+    return exponent, np.rint(np.ldexp(a, -exponent)).astype(np.int64)
 
 
 def default_cache_dir() -> Path | None:
@@ -64,12 +92,14 @@ class FitCache:
     # ----------------------------------------------------------------- keys
     @staticmethod
     def key(X: np.ndarray, y: np.ndarray, params: dict[str, Any], start: np.ndarray, n_restarts: int) -> str:
+        """The entry's name: a hash of the data, the start point (each rounded: :func:`quantized`), the GP's
+        settings, the number of restarts and :data:`VERSION`."""
         h = hashlib.sha256()
         h.update(f"beerpong-gp-fit/{VERSION}/".encode())
         for a in (X, y, start):
-            a = np.ascontiguousarray(a, dtype=np.float64)
-            h.update(repr(a.shape).encode())
-            h.update(a.tobytes())
+            exponent, grid = quantized(a)
+            h.update(repr((grid.shape, exponent)).encode())
+            h.update(grid.tobytes())
         h.update(json.dumps(params, sort_keys=True, default=repr).encode())
         h.update(str(int(n_restarts)).encode())
         return h.hexdigest()
