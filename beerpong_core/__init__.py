@@ -13,19 +13,21 @@ Importing this package is cheap: it never imports Drake, and numpy only when
 one of the names below is first used (so ``bp`` answers Ctrl-C at once).
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("beerpong-core")
-except PackageNotFoundError:  # running from a source tree without install
-    __version__ = "0.0.0+unknown"
-
 from .errors import BeerpongError, ConfigError, PluginError, StoreError
 
 __all__ = ["__version__", "Rollout", "Bounce", "N_PARAMS", "BeerpongError", "ConfigError", "PluginError", "StoreError"]
 
 
 def __getattr__(name: str):
+    if name == "__version__":  # looked up on first use: bp's first lines stay cheap (beerpong_core.__main__)
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            value = version("beerpong-core")
+        except PackageNotFoundError:  # running from a source tree without install
+            value = "0.0.0+unknown"
+        globals()["__version__"] = value
+        return value
     if name in ("Rollout", "Bounce", "N_PARAMS"):
         from . import rollout
 

@@ -197,15 +197,15 @@ class _StopFlag:
     can be swallowed when it arrives inside a callback Python runs without
     propagating exceptions (h5py's weakref finalisers, measured: 2 in 30
     interrupts lost); a flag cannot be.  A second signal while a batch is
-    still running interrupts it at once.  Only installed in the main thread.
+    still running interrupts it at once.  Only installed in the main thread,
+    and not for a signal ignored from the start (``nohup``'s SIGHUP:
+    :mod:`beerpong_core.stop_signals`).
     """
-
-    SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
     def __init__(self) -> None:
         self.set = False
         self.signum: int | None = None
-        self._previous: dict[int, Any] = {}
+        self._handling: Any = None
 
     def _handler(self, signum, frame) -> None:
         if self.set:
@@ -215,20 +215,19 @@ class _StopFlag:
 
     def __enter__(self) -> "_StopFlag":
         import signal
-        import threading
 
-        if threading.current_thread() is threading.main_thread():
-            for name in self.SIGNALS:
-                if hasattr(signal, name):
-                    sig = getattr(signal, name)
-                    self._previous[sig] = signal.signal(sig, self._handler)
+        from .stop_signals import handling
+
+        self._handling = handling(self._handler)
+        previous = self._handling.__enter__()
+        # a Ctrl-C the CLI's handler saw before the run, whose KeyboardInterrupt a finaliser swallowed
+        pressed = getattr(previous.get(signal.SIGINT), "beerpong_pressed", None)
+        if pressed:
+            self.set, self.signum = True, pressed[-1]
         return self
 
     def __exit__(self, *exc) -> None:
-        import signal
-
-        for sig, previous in self._previous.items():
-            signal.signal(sig, previous)
+        self._handling.__exit__(*exc)
 
 
 def _parse_value(key: str, text: str, kind: Any, option: str = "--set") -> Any:

@@ -142,6 +142,95 @@ def test_a_second_run_to_the_same_file_is_appended(power_run, tmp_path):
         assert all(r.cup_position[1] == 3.1 for r in store.rollouts(run=1))
 
 
+# -------------------------------------------------- progress off a terminal, the summary
+PROGRESS_LINE = (r"^power on drake: (\d+)/12 rollouts \((\d+) %\) in \d+s, (\d+) success(?:es)?, "
+                 r"best reward (\d\.\d{3})(?:, ETA \d+s)?$")
+
+
+def test_learn_off_a_terminal_prints_progress_lines_and_quiet_prints_none(tmp_path, subprocess_env):
+    """stderr a pipe (CI, nohup, a notebook): click's bar printed its label and nothing more until the summary."""
+    import re
+
+    cmd = [sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "power", "--cup", "2.8", "--rollouts", "12"]
+    run = subprocess.run([*cmd, "--out", str(tmp_path / "a.h5")], capture_output=True, text=True, timeout=300,
+                         env=subprocess_env, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    lines = [re.match(PROGRESS_LINE, line) for line in run.stderr.splitlines() if line.startswith("power on drake:")]
+    assert lines and all(lines), run.stderr
+    counts = [int(m.group(1)) for m in lines]
+    assert counts == sorted(set(counts)) and counts[-1] == 12 and lines[-1].group(2) == "100" and len(lines) <= 11
+    # the summary: the successes beside the reward, and what tells them apart; the last line agrees with it
+    successes_line, reward_line = [line for line in run.stdout.splitlines() if line.startswith(("successes ", "reward "))]
+    successes = int(re.match(r"successes (\d+) of 12", successes_line).group(1))
+    best = float(reward_line.split()[2].rstrip(";"))
+    assert int(lines[-1].group(3)) == successes and abs(float(lines[-1].group(4)) - best) <= 5e-4
+    assert "(the reward rates how close the ball came to the cup; a success is the ball in the cup" in run.stdout
+    quiet = subprocess.run([*cmd, "--out", str(tmp_path / "q.h5"), "--quiet"], capture_output=True, text=True,
+                           timeout=300, env=subprocess_env, cwd=tmp_path)
+    assert quiet.returncode == 0, quiet.stderr
+    assert "rollouts (" not in quiet.stderr and "power on drake" not in quiet.stderr, quiet.stderr
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _lines_of(total: int, steps, **kwargs) -> tuple[list[tuple[float, str]], object]:
+    """``ProgressLines`` on a pipe-like stream, fed ``steps`` = [(seconds later, rollouts)]: [(time, line)]."""
+    import io
+
+    from beerpong_core.progress import ProgressLines
+
+    class Pipe(io.StringIO):
+        def __init__(self):
+            super().__init__()
+            self.stamps = []
+
+        def write(self, text):
+            self.stamps.append((clock.now, text.strip()))
+            return super().write(text)
+
+    clock = _Clock()
+    stream = Pipe()
+    progress = ProgressLines(total, "fd on drake", stream=stream, clock=clock, **kwargs)
+    for dt, n in steps:
+        clock.now += dt
+        progress.add(n, 0, 0.5)
+    return stream.stamps, progress
+
+
+def test_progress_lines_every_tenth_or_ten_seconds_and_an_eta_from_batches():
+    # a fast run, FD's batches of 20 every second: a line at each tenth of it, no more
+    stamps, progress = _lines_of(200, [(1.0, 20)] * 10)
+    assert [line.split(": ")[1].split(" rollouts")[0] for _, line in stamps] == [f"{20 * k}/200" for k in range(1, 11)]
+    # the ETA from the batches' rate (the old one, the median interval between single rollouts, said 0s: a batch's
+    # rollouts arrive at once)
+    assert "ETA 8s" in stamps[1][1] and "ETA" not in stamps[-1][1]
+    # a slow run, a rollout every 2.5 s: a line every 10 s, long before a tenth of it (100 rollouts) is done
+    stamps, _ = _lines_of(1000, [(2.5, 1)] * 60)
+    times = [t for t, _ in stamps]
+    assert len(times) == 15 and all(abs(b - a - 10.0) < 1e-9 for a, b in zip(times, times[1:]))
+    assert stamps[0][1].startswith("fd on drake: 4/1000 rollouts (0 %) in 10s, 0 successes, best reward 0.500, ETA")
+    # quiet, or a terminal: nothing (bp learn draws its bar there)
+    assert _lines_of(200, [(1.0, 20)] * 10, quiet=True)[0] == []
+    from beerpong_core.progress import ProgressLines
+
+    class Terminal:
+        def isatty(self):
+            return True
+
+        def write(self, text):
+            raise AssertionError(f"wrote {text!r} on a terminal")
+
+    quiet = ProgressLines(10, "x", stream=Terminal())
+    quiet.add(10, 1, 0.9)
+    assert not quiet.enabled and quiet.done == 10 and quiet.successes == 1
+
+
 # ---------------------------------------------------------------- kill, Ctrl-C
 def _start_learning(out: Path, env: dict, *extra: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "1000",
@@ -279,6 +368,31 @@ def test_sigterm_and_sighup_stop_like_ctrl_c(tmp_path, subprocess_env, sig, code
     assert again.returncode == 0, again.stderr.decode()
     with open_store(out) as store:
         assert [r.n_rollouts for r in store.runs()] == [len(rollouts), 3]
+
+
+@pytest.mark.slow
+def test_nohup_s_sighup_leaves_the_run_going(tmp_path, subprocess_env):
+    """nohup starts bp with SIGHUP ignored; the run's handler replaced that, and a closed terminal stopped it."""
+    out = tmp_path / "nohup.h5"
+    cmd = [sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "1000", "--out", str(out),
+           "--quiet"]
+
+    def as_nohup() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=as_nohup)
+    try:
+        seen = _wait_for_rollouts(proc, out, 5)
+        proc.send_signal(signal.SIGHUP)
+        assert _wait_for_rollouts(proc, out, seen + 20) >= seen + 20  # still throwing: the hang-up was ignored
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr.decode()
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
@@ -589,12 +703,22 @@ def test_a_killed_worker_is_replaced_and_the_run_completes_with_the_serial_rollo
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_the_first_moments_is_a_clean_interrupt(tmp_path, subprocess_env):
-    """Ctrl-C within the first second printed click's 'Aborted!' (or a traceback) instead of '(interrupted)'."""
+@pytest.mark.parametrize("entry", ["bp", "-m beerpong_core.cli"])
+def test_ctrl_c_in_the_first_moments_is_a_clean_interrupt(tmp_path, subprocess_env, entry):
+    """Ctrl-C within the first second printed click's 'Aborted!' (or a traceback) instead of '(interrupted)';
+    at 0.3 s on a loaded machine, while Python still imported click (a raw KeyboardInterrupt, return code -2);
+    and in one of 39 tries a press was swallowed (inside a finaliser) and the run went on to exit 0.  The bp script answers from
+    its first line (about 25 ms after the interpreter starts here: the delays leave it 3x)."""
     outcomes = []
-    for delay in (0.3, 0.6, 0.9):
+    for delay in (0.08, 0.15, 0.3, 0.6, 0.9):
         out = tmp_path / f"early{delay}.h5"
-        proc = _start_learning(out, subprocess_env)
+        if entry == "bp":
+            cmd = [str(Path(sys.executable).parent / "bp"), "learn", "--plugin", "fd", "--rollouts", "1000",
+                   "--out", str(out), "--quiet"]
+            proc = subprocess.Popen(cmd, cwd=out.parent, env=subprocess_env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        else:
+            proc = _start_learning(out, subprocess_env)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
