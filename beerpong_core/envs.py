@@ -53,14 +53,15 @@ class BeerpongEnv(gym.Env):
                  scenario_settings: Mapping[str, Any] | None = None, simulator_options: Mapping[str, Any] | None = None,
                  render_mode: str | None = None) -> None:
         from .experiment import _check_settings, scenario_options_of
-        from .plugins import get_registry
+        from .plugins import call_factory, get_registry
         from .task import task_of
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not supported; use one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
         registry = get_registry()
-        self.simulator = registry.get("simulators", simulator).factory(**dict(simulator_options or {}))
+        self.simulator = call_factory(registry.get("simulators", simulator), simulator_options,
+                                      given_as="simulator_options")
         self.task = task_of(self.simulator)
         if scenario is None:
             scenario, default_settings = ("static", {}) if cup is not None else ("shifting", {"every": 1})
@@ -85,8 +86,10 @@ class BeerpongEnv(gym.Env):
     def _make_scenario(self, seed: int):
         # without cup= a scenario draws its own cups, the first one included (the static one keeps the default)
         cup = self._cup if self._cup is not None else (self.task.default_cup if self.scenario_name == "static" else None)
-        return self._scenario_entry.factory(cup=cup, cup_range=self.task.cup_range, seed=int(seed),
-                                            **self._scenario_settings)
+        from .plugins import call_factory
+
+        return call_factory(self._scenario_entry, self._scenario_settings, given_as="scenario_settings", cup=cup,
+                            cup_range=self.task.cup_range, seed=int(seed))
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)

@@ -16,6 +16,7 @@ rollouts finished so far (a prefix of the batch).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
@@ -48,9 +49,9 @@ class SimulatorSpec:
         return cls(str(metadata.get("simulator", "drake")), dict(metadata.get("simulator_config") or {}))
 
     def build(self):
-        from .plugins import get_registry
+        from .plugins import call_factory, get_registry
 
-        return get_registry().get("simulators", self.name).factory(**self.options)
+        return call_factory(get_registry().get("simulators", self.name), self.options, given_as="simulator option")
 
 
 class Executor(Protocol):
@@ -152,6 +153,34 @@ SCHEDULING = {"distributed.scheduler.worker-saturation": 1.0}
 QUIET_WORKERS = {"DASK_" + k.upper().replace(".", "__").replace("-", "_"): str(v) for k, v in QUIET_DASK.items()}
 
 
+@contextmanager
+def _workers_ignore_sigint():
+    """SIGINT blocked in this thread while the local cluster starts: the threads it starts (its event loop, which
+    spawns the worker processes) and the workers inherit the blocked mask, and keep it.
+
+    A Ctrl-C at a terminal goes to every process of the foreground group, the workers too: one that was
+    starting died of it ("Nanny failed to start" or "Fatal Python error: init_import_site", tracebacks, the
+    cluster left open), one that was throwing printed a KeyboardInterrupt traceback.  The driver alone handles
+    Ctrl-C: it stops the run or the bench and closes the cluster, which ends the workers (with SIGTERM).  A
+    Ctrl-C that comes while the workers start is not lost (ignoring SIGINT instead, SIG_IGN, lost it: the
+    bench ran on); the bench defers it until the cluster is up (``bench.execute._StopSignals``).  POSIX only."""
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    from multiprocessing import resource_tracker
+
+    # started now, before the mask: started by the cluster's loop thread, it unblocks SIGINT there (bpo-33613's
+    # SIG_UNBLOCK after spawning the tracker), and every worker would take Ctrl-C again
+    resource_tracker.ensure_running()
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def dask_client(n_workers: int, scheduler: str | None = None):
     """``(client, cluster)``: on ``scheduler`` if given (cluster None), else a new ``LocalCluster``.
 
@@ -181,7 +210,8 @@ def dask_client(n_workers: int, scheduler: str | None = None):
     try:
         import dask
 
-        with dask.config.set({**QUIET_DASK, **SCHEDULING}):  # the scheduler runs in this process (read as it starts)
+        with dask.config.set({**QUIET_DASK, **SCHEDULING}), _workers_ignore_sigint():
+            # (the scheduler runs in this process: dask's settings are read as it starts)
             cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
                                    dashboard_address=":0", silence_logs=40)
     finally:

@@ -42,7 +42,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from .errors import ConfigError, PluginError
+from .errors import ConfigError
 from .learning import LearnResult, parse_settings, run_learning, type_name
 from .rollout import Rollout
 from .task import Task, task_of
@@ -214,7 +214,7 @@ class Experiment:
         """
         if self._built:
             return self
-        from .plugins import get_registry
+        from .plugins import call_factory, get_registry
         from .store import config_hash
 
         reg = get_registry()
@@ -223,11 +223,7 @@ class Experiment:
             cls = self.learner_class(self.learner)
             hyper = _check_settings(self.learner_settings, dict(getattr(cls, "hyperparameters", {}) or {}),
                                     f"learner {self.learner!r}", "hyperparameter", "--set")
-            try:
-                learner = cls(**hyper)
-            except TypeError as exc:
-                raise PluginError(f"learner {self.learner!r} could not be created: {exc}",
-                                  "check its hyperparameters (beerpong_core.testing.check_learner finds this)") from None
+            learner = call_factory(reg.get("learners", self.learner), hyper, given_as="--set")
         else:
             if self.learner_settings:
                 raise ConfigError("learner_settings apply to a learner given by name", "construct the learner with them")
@@ -242,10 +238,7 @@ class Experiment:
                               "'model_file' capability)", "drop --model, or use a learner that loads one (osp)")
         if isinstance(self.simulator, str):
             entry = reg.get("simulators", self.simulator)
-            try:
-                sim = entry.factory(**dict(self.simulator_options))
-            except TypeError as exc:
-                raise ConfigError(f"bad option for simulator {self.simulator!r}: {exc}", "check the option names") from None
+            sim = call_factory(entry, self.simulator_options, given_as="simulator option")
         else:
             if self.simulator_options:
                 raise ConfigError("simulator_options apply to a simulator given by name", "construct it with them")
@@ -259,7 +252,8 @@ class Experiment:
             factory = reg.get("scenarios", self.scenario).factory
             options = _check_settings(self.scenario_settings, scenario_options_of(factory),
                                       f"scenario {self.scenario!r}", "option", "--scenario-set")
-            scenario = factory(cup=cup, cup_range=tuple(sim.cup_range), seed=int(self.seed), **options)
+            scenario = call_factory(reg.get("scenarios", self.scenario), options, given_as="--scenario-set", cup=cup,
+                                    cup_range=tuple(sim.cup_range), seed=int(self.seed))
         else:
             if self.scenario_settings:
                 raise ConfigError("scenario_settings apply to a scenario given by name", "construct it with them")

@@ -28,11 +28,12 @@ expensive work (do not import Drake or build diagrams there; register a
 factory that does it on first use).  ``bp --help`` calls these hooks, and
 must stay fast.
 
-A hook implementation whose name is not one of these hooks is reported as an
-error when the plugins load (pluggy's ``check_pending``), so a misspelt hook
-never silently does nothing.  A plugin whose import fails is skipped with a
-warning naming it and the error; everything else keeps working.  Two plugins
-registering the same name under one hook is an error naming both.
+A plugin implementing a hook whose name is not one of these (what pluggy's
+``check_pending`` finds), or whose import fails, is skipped as broken when the
+plugins load: a warning names it, the misspelt hook and the fix, ``bp
+plugins`` lists it as broken and ``bp plugins --check`` fails; everything
+else keeps working, so a misspelt hook never silently does nothing.  Two
+plugins registering the same name under one hook is an error naming both.
 """
 
 from __future__ import annotations

@@ -15,7 +15,14 @@ prints a line per check; beerpong's own suite runs them on every registered
 plugin (``tests/test_conformance.py``).
 
 A failed check raises :class:`AssertionError` naming the plugin, the check
-and the missing member or the broken contract.  What is checked:
+and the missing member or the broken contract (an exception the plugin's
+own code raised becomes one too, chained to it).  One fault fails one check:
+the checks that build on another one's work (the built simulator or
+scenario, owned by ``members``; the learner built with its defaults, owned
+by ``get_params``; the 40-rollout run, owned by ``ask_tell``; a prefix told,
+owned by ``tell_prefix``) raise :class:`CheckSkipped` ("skipped: depends on
+ask_tell, which failed") when it failed, which pytest reports as a skip and
+``bp plugins --check`` as ``skip``.  What is checked:
 
 * learners: a ``name``; ``hyperparameters`` naming exactly the ``__init__``
   keywords, each with a default of the declared type; ``get_params``; known
@@ -39,6 +46,7 @@ import inspect
 import json
 import math
 import typing
+import unittest
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
@@ -47,8 +55,8 @@ import numpy as np
 from .protocols import Learner, Scenario, Simulator
 from .rollout import STATUSES, Bounce, Rollout
 
-__all__ = ["Check", "check_simulator", "check_learner", "check_scenario", "learner_checks", "simulator_checks",
-           "scenario_checks", "registry_checks", "parametrize_with_checks", "LineSimulator", "assert_user_error",
+__all__ = ["Check", "CheckSkipped", "check_simulator", "check_learner", "check_scenario", "learner_checks",
+           "simulator_checks", "scenario_checks", "registry_checks", "parametrize_with_checks", "LineSimulator", "assert_user_error",
            "last_json"]
 
 #: Rollouts the learner checks run: past OSP's 8-rollout initial design, well into its planning.
@@ -71,8 +79,44 @@ class Check:
     def __call__(self) -> None:
         try:
             self.run()
+        except CheckSkipped as exc:
+            raise CheckSkipped(f"{self.kind} {self.plugin!r} skips {self.name}: skipped: {exc}") from None
         except AssertionError as exc:
             raise AssertionError(f"{self.kind} {self.plugin!r} fails {self.name}: {exc}") from None
+        except Exception as exc:  # the plugin's own code raised: a failure of this check, the traceback kept
+            raise AssertionError(f"{self.kind} {self.plugin!r} fails {self.name}: {type(exc).__name__}: {exc}") from exc
+
+
+class CheckSkipped(unittest.SkipTest):
+    """A check not run because one it depends on failed (that one reports the fault; pytest shows this one as
+    skipped, ``bp plugins --check`` as ``skip``)."""
+
+
+class _Shared:
+    """What several checks of one plugin use (the built plugin, the 40-rollout run), each computed once.
+
+    Each is owned by one check (``members``, ``get_params``, ``ask_tell``, ...): that check reports the
+    failure, and every other check needing it is skipped, "depends on ask_tell, which failed", so one fault
+    is one failed check.
+    """
+
+    def __init__(self) -> None:
+        self.outcomes: dict[str, tuple[bool, Any]] = {}
+
+    def get(self, owner: str, compute: Callable[[], Any], caller: str) -> Any:
+        if owner not in self.outcomes:
+            try:
+                self.outcomes[owner] = (True, compute())
+            except CheckSkipped:
+                raise  # it depends on another shared value, which failed: that check reports it
+            except Exception as exc:  # noqa: BLE001 - AssertionError or the plugin's own exception
+                self.outcomes[owner] = (False, exc)
+        ok, value = self.outcomes[owner]
+        if ok:
+            return value
+        if caller == owner:
+            raise value
+        raise CheckSkipped(f"depends on {owner}, which failed")
 
 
 def _fail(message: str) -> None:
@@ -90,13 +134,24 @@ def _is_factory(obj: Any, member: str) -> bool:
     return isinstance(obj, type) or (callable(obj) and not hasattr(obj, member))
 
 
-def _check_members(obj: Any, members: tuple[str, ...], protocol: type) -> None:
-    """The protocol's members are there, and ``name`` is a non-empty str."""
+def _check_members(obj: Any, members: tuple[str, ...], protocol: type, check_name: bool = True) -> None:
+    """The protocol's members are there, its methods are methods, and ``name`` is a non-empty str."""
+    where = f"see beerpong_core.protocols.{protocol.__name__}"
     missing = [m for m in members if not hasattr(obj, m)]
     if missing:
-        _fail(f"missing {protocol.__name__} members {missing} (see beerpong_core.protocols.{protocol.__name__})")
-    assert isinstance(obj, protocol)
-    if not (isinstance(obj.name, str) and obj.name):
+        _fail(f"missing {protocol.__name__} members {missing} ({where})")
+    for m in members:
+        value, expected = getattr(obj, m), getattr(protocol, m, None)
+        if callable(expected) and not callable(value):
+            args = ", ".join(p for p in inspect.signature(expected).parameters if p != "self")
+            doc = (inspect.getdoc(expected) or "").split("\n\n")[0].replace("\n", " ")
+            _fail(f"{m} is {value!r}, not a method: {protocol.__name__} needs the method {m}({args})"
+                  + (f", {doc[0].lower()}{doc[1:]}" if doc else "") + f" ({where})")
+        if value is None and not callable(expected) and m != "name":
+            _fail(f"{m} is None; {protocol.__name__}.{m} must be set ({where})")
+    if not isinstance(obj, protocol):  # what the runtime check wants beyond the above
+        _fail(f"{type(obj).__name__} is not a {protocol.__name__} ({where})")
+    if check_name and not (isinstance(obj.name, str) and obj.name):
         _fail(f"name must be a non-empty str, got {obj.name!r}")
 
 
@@ -110,23 +165,32 @@ def _check_config(obj: Any) -> None:
 # ====================================================================== simulator
 def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str | None = None) -> list[Check]:
     """The Simulator contract, as named checks; ``sim`` is a simulator or a zero-argument factory of one."""
-    state: dict[str, Any] = {}
+    shared = _Shared()
 
-    def get() -> Any:
-        if "sim" not in state:
-            obj = _resolve(sim)
-            state["sim"] = obj() if _is_factory(obj, "simulate") else obj
-        return state["sim"]
+    def built() -> Any:
+        obj = _resolve(sim)
+        s = obj
+        if _is_factory(obj, "simulate"):
+            try:
+                s = obj()
+            except Exception as exc:  # noqa: BLE001
+                _fail(f"the factory raised {type(exc).__name__}: {exc} (it must build the simulator from its defaults)")
+        _check_members(s, ("name", "n_params", "cup_range", "default_cup", "cup_position", "simulate", "config",
+                           "initial_parameters", "parameter_bounds"), Simulator)
+        return s
+
+    def get(caller: str) -> Any:
+        """The simulator, built once: a failure to build it or a missing member is ``members``'s."""
+        return shared.get("members", built, caller)
 
     def members() -> None:
-        _check_members(get(), ("name", "n_params", "cup_range", "default_cup", "cup_position", "simulate", "config",
-                               "initial_parameters", "parameter_bounds"), Simulator)
+        get("members")
 
     def config() -> None:
-        _check_config(get())
+        _check_config(get("config"))
 
     def cups() -> None:
-        s = get()
+        s = get("cups")
         low, high = (float(x) for x in s.cup_range)
         if not (math.isfinite(low) and math.isfinite(high) and low <= high):
             _fail(f"cup_range {s.cup_range!r} must be finite (low, high) with low <= high")
@@ -140,7 +204,7 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
                 _fail(f"cup_position(d)[1] must equal the distance d (y is the distance): {cup[1]} for {d}")
 
     def bounds() -> None:
-        s = get()
+        s = get("bounds")
         lo, hi = (np.asarray(b, dtype=float) for b in s.parameter_bounds())
         if not (lo.shape == hi.shape == (s.n_params,) and np.all(lo <= hi)):
             _fail(f"parameter_bounds must be two ({s.n_params},) arrays with low <= high, got {lo.shape}, {hi.shape}")
@@ -151,7 +215,7 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
             _fail("initial_parameters lie outside parameter_bounds; a learner clipping them would not start there")
 
     def simulate() -> None:
-        s = get()
+        s = get("simulate")
         rng = np.random.default_rng(seed)
         cup = np.asarray(s.cup_position(s.default_cup), dtype=float)
         for _ in range(n_random):
@@ -173,7 +237,7 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
                 _fail("bounces must come after the release")
 
     def bad_parameters() -> None:
-        s = get()
+        s = get("bad_parameters")
         cup = s.cup_position(s.default_cup)
         for bad in (np.full(s.n_params, np.nan), np.full(s.n_params, np.inf), np.zeros(s.n_params + 1)):
             try:
@@ -186,7 +250,7 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
     def task() -> None:
         from .task import Task, task_of
 
-        s = get()
+        s = get("task")
         t = task_of(s)
         assert isinstance(t, Task)
         if t.n_params != s.n_params:
@@ -220,10 +284,11 @@ def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7
     """
     cup = float(np.mean(cup_range)) if cup is None else cup
     state: dict[str, Any] = {}
+    shared = _Shared()
     target = _resolve(scenario)
     is_factory = _is_factory(target, "cup_distance")
 
-    def get(seed: int = 0) -> Any:
+    def make(seed: int) -> Any:
         if not is_factory:
             return target
         if seed not in state:
@@ -233,8 +298,18 @@ def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7
                 _fail(f"the factory must accept cup=, cup_range= and seed= keywords: {exc}")
         return state[seed]
 
+    def built() -> Any:
+        s = make(0)
+        _check_members(s, ("name", "cup_distance", "config"), Scenario)
+        return s
+
+    def get(caller: str, seed: int = 0) -> Any:
+        """The scenario of ``seed``; the first one built, and its members, are ``members``'s to report."""
+        shared.get("members", built, caller)
+        return make(seed)
+
     def members() -> None:
-        _check_members(get(), ("name", "cup_distance", "config"), Scenario)
+        get("members")
 
     def options() -> None:
         declared = getattr(target, "options", {}) or {}
@@ -248,7 +323,7 @@ def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7
                 _fail(f"declared options {missing} are not keyword arguments of the factory")
 
     def pure() -> None:
-        s = get()
+        s = get("pure")
         first = [s.cup_distance(k) for k in range(n)]
         again = [s.cup_distance(k) for k in reversed(range(n))][::-1]
         if first != again:
@@ -257,14 +332,14 @@ def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7
     def in_range() -> None:
         low, high = cup_range
         for seed in (0, 1, 2) if is_factory else (0,):
-            s = get(seed)
+            s = get("in_range", seed)
             for k in range(n):
                 d = s.cup_distance(k)
                 if not (isinstance(d, (int, float, np.floating)) and math.isfinite(d) and low - 1e-9 <= d <= high + 1e-9):
                     _fail(f"cup_distance({k}) = {d!r} m lies outside the simulator's cup range [{low}, {high}] m")
 
     def config() -> None:
-        _check_config(get())
+        _check_config(get("config"))
 
     label = label or getattr(target, "name", None) or type(target).__name__
     return [Check("scenario", str(label), f.__name__, f) for f in (members, options, pure, in_range, config)]
@@ -355,9 +430,21 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
     def sim() -> LineSimulator:
         return LineSimulator()
 
-    def fresh(seed_: int = seed):
+    shared = _Shared()
+
+    def construct() -> Any:
+        c = klass()
+        try:
+            return c()
+        except Exception as exc:  # noqa: BLE001
+            _fail(f"{c.__name__}() with every hyperparameter at its default (as bp learn builds it) raised "
+                  f"{type(exc).__name__}: {exc}")
+
+    def fresh(caller: str, seed_: int = seed):
+        """A new learner, set up on a LineSimulator; building one with the defaults is ``get_params``'s to report."""
         from .experiment import setup_learner
 
+        shared.get("get_params", construct, caller)
         lr = klass()()
         setup_learner(lr, sim(), seed_)
         return lr
@@ -386,11 +473,9 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
 
     def get_params() -> None:
         c = klass()
-        lr = c()
-        if not isinstance(lr, Learner):
-            missing = [m for m in ("name", "hyperparameters", "setup", "warm_start", "ask", "tell", "get_params")
-                       if not hasattr(lr, m)]
-            _fail(f"missing Learner members {missing} (see beerpong_core.protocols.Learner)")
+        lr = shared.get("get_params", construct, "get_params")
+        _check_members(lr, ("name", "hyperparameters", "setup", "warm_start", "ask", "tell", "get_params"), Learner,
+                       check_name=False)  # has_name checks the name
         expected = {p.name: p.default for p in _init_keywords(c)}
         if lr.get_params() != expected:
             _fail(f"get_params() must return the __init__ values {expected}, got {lr.get_params()}")
@@ -407,44 +492,61 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
         if "model_file" in caps and not callable(getattr(c, "load_model", None)):
             _fail("declares 'model_file' but has no load_model(path)")
 
-    def run(seed_: int = seed) -> tuple[list[np.ndarray], Any]:
-        key = ("run", seed_)
-        if key not in state:
-            s = sim()
-            lr = fresh(seed_)
-            lo, hi = s.parameter_bounds()
-            asked, done = [], 0
-            cup = s.cup_position(s.default_cup)
-            while done < n_rollouts:
+    def whole_run() -> tuple[list[np.ndarray], Any]:
+        from .task import task_of
+
+        s = sim()
+        lr = fresh("ask_tell")
+        lo, hi = s.parameter_bounds()
+        names = task_of(s).parameter_names
+        asked, done = [], 0
+        cup = s.cup_position(s.default_cup)
+        while done < n_rollouts:
+            try:
                 batch = np.asarray(lr.ask(cup))
-                if batch.ndim != 2 or batch.shape[1] != s.n_params or batch.shape[0] < 1:
-                    _fail(f"ask must return (n_batch >= 1, n_params={s.n_params}), got shape {batch.shape} "
-                          f"after {done} rollouts")
-                if not np.all(np.isfinite(batch)):
-                    _fail(f"ask returned non-finite parameters after {done} rollouts")
-                if np.any(batch < lo - 1e-9) or np.any(batch > hi + 1e-9):
-                    _fail(f"ask left the parameter bounds after {done} rollouts")
+            except Exception as exc:  # noqa: BLE001
+                _fail(f"ask raised {type(exc).__name__}: {exc} after {done} rollouts")
+            if batch.ndim != 2 or batch.shape[1] != s.n_params or batch.shape[0] < 1:
+                _fail(f"ask must return (n_batch >= 1, n_params={s.n_params}), got shape {batch.shape} "
+                      f"after {done} rollouts")
+            if not np.all(np.isfinite(batch)):
+                _fail(f"ask returned non-finite parameters after {done} rollouts")
+            outside = (batch < lo - 1e-9) | (batch > hi + 1e-9)  # (n_batch, n_params)
+            if np.any(outside):
+                row, i = (int(x) for x in np.argwhere(outside)[0])
+                name = f" ({names[i]})" if names[i] != f"p{i}" else ""  # the simulator's name, if it has one
+                more = f" (and {int(outside.sum()) - 1} more values)" if outside.sum() > 1 else ""
+                _fail(f"ask proposed parameter {i}{name} = {batch[row, i]:.6g} after {done} rollouts, outside "
+                      f"[{lo[i]:g}, {hi[i]:g}]{more}; clip proposals with BaseLearner.clip() (np.clip to the bounds "
+                      "setup received)")
+            try:
                 lr.tell([s.simulate(p, cup) for p in batch])
-                asked.append(batch)
-                done += len(batch)
-            state[key] = (asked, lr)
-        return state[key]
+            except Exception as exc:  # noqa: BLE001
+                _fail(f"tell raised {type(exc).__name__}: {exc} when told the whole batch of {len(batch)}, after "
+                      f"{done} rollouts")
+            asked.append(batch)
+            done += len(batch)
+        return asked, lr
+
+    def run(caller: str) -> tuple[list[np.ndarray], Any]:
+        """The 40-rollout run every later check uses, made once: its failure is ``ask_tell``'s to report."""
+        return shared.get("ask_tell", whole_run, caller)
 
     def ask_tell() -> None:
-        run()
+        run("ask_tell")
 
     def batch_size() -> None:
         from .experiment import batch_size_of
 
-        asked, lr = run()
+        asked, lr = run("batch_size")
         declared = batch_size_of(lr)
         sizes = sorted({len(b) for b in asked})
         if sizes != [declared]:
             _fail(f"batch_size is {declared} but ask returned batches of {sizes} (bp learn --updates counts on it)")
 
     def reproducible() -> None:
-        first, _ = run(seed)
-        again, other = fresh(seed), fresh(seed + 1000)
+        first, _ = run("reproducible")
+        again, other = fresh("reproducible", seed), fresh("reproducible", seed + 1000)
         s = sim()
         cup = s.cup_position(s.default_cup)
         same = True
@@ -461,29 +563,39 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
             _fail("a different seed gave the same first proposals: is the seed passed to setup used?")
 
     def learned_state() -> None:
+        _, fitted = run("learned_state")
         c = klass()
         before = set(vars(c()))
-        _, fitted = run()
         new = set(vars(fitted)) - before
         bad = [n for n in new if not n.startswith("_") and not n.endswith("_")]
         if bad:
             _fail(f"learned state must live in attributes ending in '_' (set by setup): {sorted(bad)}")
 
-    def tell_prefix() -> None:
+    def prefixes() -> None:
         s = sim()
-        lr = fresh()
+        lr = fresh("tell_prefix")
         cup = s.cup_position(s.default_cup)
         for _ in range(3):
             batch = np.asarray(lr.ask(cup))
             cut = batch[: max(1, len(batch) // 2)]
-            lr.tell([s.simulate(p, cup) for p in cut])  # the run's budget ended inside the batch
+            try:
+                lr.tell([s.simulate(p, cup) for p in cut])  # the run's budget ended inside the batch
+            except Exception as exc:  # noqa: BLE001
+                _fail(f"tell may receive a prefix of the batch (a run stopped by Ctrl-C tells the rollouts that "
+                      f"finished): {type(lr).__name__} raised {type(exc).__name__}: {exc} (told {len(cut)} of the "
+                      f"{len(batch)} rollouts it asked for)")
         batch = np.asarray(lr.ask(cup))
         if batch.ndim != 2 or not np.all(np.isfinite(batch)):
             _fail("after tell() of a prefix of the batch, ask() must still propose finite parameters")
 
+    def tell_prefix() -> None:
+        run("tell_prefix")
+        shared.get("tell_prefix", prefixes, "tell_prefix")
+
     def warm_start() -> None:
+        run("warm_start")
         s = sim()
-        lr = fresh()
+        lr = fresh("warm_start")
         caps = set(getattr(klass(), "capabilities", ()) or ())
         stored = [s.simulate(s.initial_parameters(np.random.default_rng(k)), s.cup_position(d))
                   for k, d in enumerate((2.2, 2.5, 3.3, 3.6))]
@@ -499,8 +611,10 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
         from .learning import run_learning
         from .scenarios import ShiftingScenario
 
+        run("learning_loop")
+        shared.get("tell_prefix", prefixes, "learning_loop")  # the loop's last batch is cut: a prefix again
         s = sim()
-        lr = fresh()
+        lr = fresh("learning_loop")
         told: list[list[Rollout]] = []
         asked: list[tuple[np.ndarray, int]] = []
         original_ask, original_tell = lr.ask, lr.tell

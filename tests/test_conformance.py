@@ -11,7 +11,9 @@ naming what is wrong.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -19,8 +21,8 @@ import pytest
 
 from beerpong_core.learner import BaseLearner
 from beerpong_core.plugins import Lazy, get_registry
-from beerpong_core.testing import (check_learner, check_scenario, learner_checks, parametrize_with_checks,
-                                   registry_checks, scenario_checks)
+from beerpong_core.testing import (LineSimulator, check_learner, check_scenario, learner_checks,
+                                   parametrize_with_checks, registry_checks, scenario_checks, simulator_checks)
 
 CHECKS = registry_checks()
 
@@ -107,6 +109,9 @@ class NoKeywords:
 
 def test_a_scenario_factory_without_the_experiment_keywords_fails():
     assert "must accept cup=, cup_range= and seed=" in failing(scenario_checks(NoKeywords), "members")
+    got = outcomes(scenario_checks(NoKeywords))  # said once: what needs the scenario built is skipped
+    assert [n for n, o in got.items() if o.startswith("FAIL")] == ["members"]
+    assert {got[n] for n in ("pure", "in_range", "config")} == {"skipped: depends on members, which failed"}
 
 
 @dataclass(eq=False, repr=False)
@@ -161,7 +166,171 @@ class BreaksWhenPlanning(HillClimber):
 
 
 def test_a_learner_breaking_the_bounds_only_after_its_initial_design_is_caught():
-    assert "ask left the parameter bounds after 8 rollouts" in failing(learner_checks(BreaksWhenPlanning), "ask_tell")
+    assert "ask proposed parameter 0 = 99.87" in failing(learner_checks(BreaksWhenPlanning), "ask_tell")
+
+
+@dataclass(eq=False, repr=False)
+class OneOutOfBounds(HillClimber):
+    """Proposes parameter 3 at 3.5 once it has 8 rollouts, unclipped (the LineSimulator's bounds are [-3, 3])."""
+
+    name: ClassVar[str] = "unclipped"
+    n_samples: int = 1
+
+    def _propose(self, cup_position):
+        theta = np.clip(self.theta_, -1.0, 1.0)[None, :].copy()
+        if len(self.history_) >= 8:
+            theta[0, 3] = 3.5
+        return theta
+
+
+def test_an_out_of_bounds_proposal_names_the_parameter_its_value_the_bounds_and_clip():
+    assert failing(learner_checks(OneOutOfBounds), "ask_tell") == (
+        "learner 'unclipped' fails ask_tell: ask proposed parameter 3 = 3.5 after 8 rollouts, outside [-3, 3]; clip "
+        "proposals with BaseLearner.clip() (np.clip to the bounds setup received)")
+
+
+def outcomes(checks) -> dict[str, str]:
+    """check name -> "ok", "skipped: <why>" or "FAIL: <message>", each check run as pytest would run it."""
+    from beerpong_core.testing import CheckSkipped
+
+    out = {}
+    for c in checks:
+        try:
+            c()
+            out[c.name] = "ok"
+        except CheckSkipped as exc:
+            out[c.name] = f"skipped: {str(exc).split('skipped: ', 1)[1]}"
+        except AssertionError as exc:
+            out[c.name] = f"FAIL: {exc}"
+    return out
+
+
+def test_a_broken_ask_fails_one_check_and_skips_those_that_depend_on_it():
+    got = outcomes(learner_checks(BreaksWhenPlanning))
+    assert [n for n, o in got.items() if o.startswith("FAIL")] == ["ask_tell"]
+    assert {n: o for n, o in got.items() if o != "ok" and n != "ask_tell"} == {
+        n: "skipped: depends on ask_tell, which failed"
+        for n in ("batch_size", "reproducible", "learned_state", "tell_prefix", "warm_start", "learning_loop")}
+    # the same when a dependent check runs first (pytest -k batch_size): it skips, ask_tell still says why
+    checks = {c.name: c for c in learner_checks(BreaksWhenPlanning)}
+    assert outcomes([checks["batch_size"], checks["ask_tell"]]) == {
+        "batch_size": "skipped: depends on ask_tell, which failed",
+        "ask_tell": got["ask_tell"]}
+
+
+@dataclass(eq=False, repr=False)
+class NoDefaultsWork(HillClimber):
+    name: ClassVar[str] = "fragile"
+
+    def __post_init__(self):
+        raise ValueError("fragile needs a GPU")
+
+
+def test_a_learner_that_cannot_be_built_with_its_defaults_fails_get_params_only():
+    got = outcomes(learner_checks(NoDefaultsWork))
+    assert got["get_params"] == ("FAIL: learner 'fragile' fails get_params: NoDefaultsWork() with every hyperparameter "
+                                 "at its default (as bp learn builds it) raised ValueError: fragile needs a GPU")
+    assert [n for n, o in got.items() if o.startswith("FAIL")] == ["get_params"]
+    assert all(got[n] == "skipped: depends on get_params, which failed"
+               for n in ("ask_tell", "batch_size", "reproducible", "learned_state", "tell_prefix", "warm_start",
+                         "learning_loop")), got
+
+
+def test_skipped_checks_are_skips_for_pytest(tmp_path):
+    """In a plugin's own CI (parametrize_with_checks), the dependent checks show as skipped, not failed."""
+    import subprocess
+    import sys
+
+    test = tmp_path / "test_late.py"
+    test.write_text(
+        "from dataclasses import dataclass\nfrom typing import ClassVar\n"
+        "from beerpong_core.testing import parametrize_with_checks\n"
+        "from tests.test_conformance import BreaksWhenPlanning\n\n"
+        "@parametrize_with_checks(learners=[BreaksWhenPlanning])\n"
+        "def test_conformance(check):\n    check()\n")
+    root = Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs", str(test)],
+                         capture_output=True, text=True, cwd=root, timeout=300)
+    assert "1 failed, 4 passed, 6 skipped" in res.stdout, res.stdout
+    assert "learner 'late' skips batch_size: skipped: depends on ask_tell, which failed" in res.stdout
+
+
+def test_bp_plugins_check_says_skip_for_what_depends_on_a_failed_check(monkeypatch):
+    import sys
+    import types
+
+    from click.testing import CliRunner
+
+    from beerpong_core import plugins
+    from beerpong_core.cli import cli
+
+    mod = types.ModuleType("late_plugin")
+    exec("from beerpong_core.hookspecs import hookimpl\n"
+         "@hookimpl\ndef bp_register_learners(register):\n    register('late', BreaksWhenPlanning)\n",
+         {"BreaksWhenPlanning": BreaksWhenPlanning, **mod.__dict__}, mod.__dict__)
+    monkeypatch.setitem(sys.modules, "late_plugin", mod)
+    plugins.reset()
+    try:
+        plugins.get_registry(extra_plugins=[mod])
+        res = CliRunner().invoke(cli, ["plugins", "--check", "--only", "late"])
+        data = CliRunner().invoke(cli, ["plugins", "--check", "--only", "late", "--json"])
+    finally:
+        plugins.reset()
+    assert res.exit_code == 1
+    lines = res.stdout.splitlines()
+    assert sum(ln.startswith("FAIL") for ln in lines) == 1 and "FAIL  learner  late  ask_tell" in lines
+    assert "skip  learner  late  batch_size" in lines
+    assert sum(ln.startswith("skip") for ln in lines) == 6
+    assert "5 of 12 checks passed, 6 skipped" in res.stderr  # resolves, has_name, hyperparameters, ...
+    summary = json.loads(data.stdout)
+    assert (summary["failed"], summary["skipped"]) == (1, 6)
+
+
+@dataclass(eq=False, repr=False)
+class RefusesPrefixes(HillClimber):
+    name: ClassVar[str] = "wholes"
+
+    def _update(self, rollouts):
+        if len(rollouts) != self.n_samples:
+            raise ValueError(f"expected {self.n_samples} rollouts, got {len(rollouts)}")
+        super()._update(rollouts)
+
+
+def test_a_tell_that_refuses_a_prefix_fails_with_the_check_s_meaning():
+    got = outcomes(learner_checks(RefusesPrefixes))
+    assert got["tell_prefix"] == (
+        "FAIL: learner 'wholes' fails tell_prefix: tell may receive a prefix of the batch (a run stopped by Ctrl-C "
+        "tells the rollouts that finished): RefusesPrefixes raised ValueError: expected 4 rollouts, got 2 (told 2 of "
+        "the 4 rollouts it asked for)")
+    assert got["learning_loop"] == "skipped: depends on tell_prefix, which failed"  # its last batch is cut too
+    assert [n for n, o in got.items() if o.startswith("FAIL")] == ["tell_prefix"]
+    with pytest.raises(AssertionError, match=r"tell may receive a prefix of the batch .*: RefusesPrefixes raised "
+                                             r"ValueError: expected 4 rollouts, got 2"):
+        check_learner(RefusesPrefixes)
+
+
+class NoConfig(LineSimulator):
+    name = "noconfig"
+    config = None
+
+
+def test_a_simulator_whose_config_is_none_fails_members_naming_it_and_what_is_expected():
+    got = outcomes(simulator_checks(NoConfig()))
+    assert got["members"] == (
+        "FAIL: simulator 'noconfig' fails members: config is None, not a method: Simulator needs the method config(), "
+        "the JSON-serialisable configuration that determines the physics. (see beerpong_core.protocols.Simulator)")
+    assert [n for n, o in got.items() if o.startswith("FAIL")] == ["members"]
+    assert got["config"] == "skipped: depends on members, which failed"
+
+
+def test_a_simulator_factory_that_raises_fails_members_only():
+    def factory():
+        raise RuntimeError("no licence for the physics engine")
+
+    got = outcomes(simulator_checks(factory, label="unlicensed"))
+    assert got["members"] == ("FAIL: simulator 'unlicensed' fails members: the factory raised RuntimeError: no licence "
+                              "for the physics engine (it must build the simulator from its defaults)")
+    assert set(got.values()) == {got["members"], "skipped: depends on members, which failed"}
 
 
 @dataclass(eq=False, repr=False)

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from beerpong_core import hookspecs, plugins
-from beerpong_core.errors import PluginError
+from beerpong_core.errors import BeerpongError, PluginError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,6 +44,15 @@ def fake_distribution(root: Path, dist: str, version: str, entry_points: dict[st
 
 def bp(args, *paths: Path, timeout: float = 120):
     env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(str(p) for p in paths)
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return subprocess.run([sys.executable, "-m", "beerpong_core.cli", *args], capture_output=True, text=True,
+                          env=env, timeout=timeout)
+
+
+def bp_env(args, extra_env: dict[str, str], *paths: Path, timeout: float = 120):
+    """:func:`bp` with more environment variables."""
+    env = dict(os.environ, **extra_env)
     env["PYTHONPATH"] = os.pathsep.join(str(p) for p in paths)
     env["PYTHONDONTWRITEBYTECODE"] = "1"
     return subprocess.run([sys.executable, "-m", "beerpong_core.cli", *args], capture_output=True, text=True,
@@ -125,6 +134,37 @@ def test_broken_plugin_does_not_break_help_or_plugins(tmp_path):
     assert "drake" in {r["name"] for r in data["plugins"]}
 
 
+RAISES_IN_HOOK = """
+from beerpong_core.hookspecs import hookimpl
+
+@hookimpl
+def bp_register_scenarios(register):
+    raise RuntimeError("no scenario today")
+"""
+
+
+def test_a_broken_plugin_is_one_warning_line_without_python_s_source_line(tmp_path):
+    """Python's warnings print the file and source line a warning is attributed to: beerpong's own, not the user's."""
+    root = fake_distribution(tmp_path / "site", "beerpong-broken", "0.3", {"broken": "broken_plugin_mod"},
+                             {"broken_plugin_mod": BROKEN_IMPORT})
+    message = ("beerpong plugin 'broken' (broken_plugin_mod) could not be loaded: ImportError: broken_plugin_mod "
+               "needs a package that is not installed")
+    res = bp(["--help"], root)
+    assert res.returncode == 0 and res.stderr == f"warning: {message}\n", res.stderr
+    res = bp(["plugins"], root)  # listed once, as broken, not also warned about
+    assert res.returncode == 0
+    assert res.stderr == ("broken plugin 'broken': ImportError: broken_plugin_mod needs a package that is not "
+                          "installed\n"), res.stderr
+    # a plugin failing inside its hook, found when a command builds the registry
+    raiser = fake_distribution(tmp_path / "raiser", "beerpong-raiser", "0.1", {"raiser": "raiser_mod"},
+                               {"raiser_mod": RAISES_IN_HOOK})
+    res = bp(["throw", "--sim", "nosuch"], raiser)
+    assert res.returncode == 2 and "no simulator named 'nosuch'" in res.stderr
+    assert res.stderr.startswith("warning: beerpong plugin 'raiser' failed in bp_register_scenarios: RuntimeError: "
+                                 "no scenario today\nError: "), res.stderr
+    assert "plugins.py" not in res.stderr and "Warning:" not in res.stderr
+
+
 def test_broken_plugin_in_process_warns_and_is_skipped(tmp_path, monkeypatch, fresh_plugins):
     import importlib
 
@@ -153,38 +193,85 @@ def test_plugin_failing_inside_its_hook_is_skipped_with_a_warning(fresh_plugins)
 
 
 # ---------------------------------------------------------- misspelt hook
-def test_misspelt_hook_is_a_plugin_error(fresh_plugins):
+def test_misspelt_hook_skips_that_plugin_only(fresh_plugins):
     typo = module_from("typo_plugin", """
         from beerpong_core.hookspecs import hookimpl
 
         @hookimpl
         def bp_register_learnerz(register):
             register("never", object)
+
+        @hookimpl
+        def bp_register_scenarios(register):
+            register("typo-scenario", object)
     """)
-    with pytest.raises(PluginError) as info:
-        fresh_plugins.get_plugin_manager(extra_plugins=[typo])
-    assert "bp_register_learnerz" in str(info.value)
-    assert info.value.fix and "hookspecs" in info.value.fix
+    fine = module_from("fine_plugin", """
+        from beerpong_core.hookspecs import hookimpl
+
+        @hookimpl
+        def bp_register_scenarios(register):
+            register("fine-scenario", object)
+    """)
+    with pytest.warns(plugins.PluginWarning, match="'typo_plugin' is skipped: unknown hook 'bp_register_learnerz'"):
+        reg = fresh_plugins.get_registry(extra_plugins=[typo, fine])
+    ((name, error),) = reg.broken
+    assert name == "typo_plugin"
+    assert "'bp_register_learnerz' (did you mean 'bp_register_learners'?)" in error
+    assert "fix: rename the function to one of the hooks in beerpong_core.hookspecs" in error
+    # the whole plugin is out (not only its misspelt hook), everything else is in
+    assert "typo-scenario" not in reg.scenarios and "never" not in reg.learners
+    assert fresh_plugins.get_plugin_manager().get_plugin("typo_plugin") is None
+    assert {"fine-scenario", "static", "shifting"} <= set(reg.scenarios) and "drake" in reg.simulators
 
 
-def test_misspelt_hook_in_an_installed_plugin_is_reported_by_bp(tmp_path):
-    root = fake_distribution(tmp_path / "site", "beerpong-typo", "1.0", {"typo": "typo_plugin_mod"}, {
-        "typo_plugin_mod": """
-            from beerpong_core.hookspecs import hookimpl
+def test_a_hook_with_arguments_the_hook_does_not_have_skips_that_plugin(fresh_plugins):
+    odd = module_from("odd_args_plugin", """
+        from beerpong_core.hookspecs import hookimpl
 
-            @hookimpl
-            def bp_register_learnerz(register):
-                pass
-        """})
-    # an error where the registry is needed ...
+        @hookimpl
+        def bp_register_learners(register, extra):
+            pass
+    """)
+    with pytest.warns(plugins.PluginWarning, match="'odd_args_plugin' is skipped"):
+        reg = fresh_plugins.get_registry(extra_plugins=[odd])
+    ((name, error),) = reg.broken
+    assert name == "odd_args_plugin" and "extra" in error and "fix:" in error
+    assert "\n" not in error and "osp" in reg.learners
+
+
+TYPO = """
+from beerpong_core.hookspecs import hookimpl
+
+@hookimpl
+def bp_register_learnerz(register):
+    pass
+"""
+
+
+def test_misspelt_hook_in_an_installed_plugin_breaks_only_that_plugin(tmp_path):
+    root = fake_distribution(tmp_path / "site", "beerpong-typo", "1.0", {"typo": "typo_plugin_mod"},
+                             {"typo_plugin_mod": TYPO})
+    hint = "unknown hook 'bp_register_learnerz' (did you mean 'bp_register_learners'?) in typo_plugin_mod"
+    # the listing works, and says which plugin is broken, its misspelt hook and the fix
     res = bp(["plugins"], root)
-    assert res.returncode == 2, (res.stdout, res.stderr)
-    assert "Error:" in res.stderr and "bp_register_learnerz" in res.stderr and "typo_plugin_mod" in res.stderr
-    assert "fix:" in res.stderr and "Traceback" not in res.stderr
-    # ... a warning for --help, which must keep working
+    assert res.returncode == 0, (res.stdout, res.stderr)
+    assert "drake" in res.stdout and "osp" in res.stdout and "static" in res.stdout
+    assert f"broken plugin 'typo': {hint}; fix: rename the function" in res.stderr
+    assert res.stderr.count("bp_register_learnerz") == 1, res.stderr  # said once
+    assert "Traceback" not in res.stderr and "plugins.py" not in res.stderr
+    data = json.loads(bp(["plugins", "--json"], root).stdout)
+    assert [b["plugin"] for b in data["broken"]] == ["typo"] and hint in data["broken"][0]["error"]
+    # the checks fail on it
+    res = bp(["plugins", "--check", "--only", "static"], root)
+    assert res.returncode == 1 and f"broken plugin 'typo': {hint}" in res.stderr
+    # every other command works, with one warning line
     res = bp(["--help"], root)
     assert res.returncode == 0 and "throw" in res.stdout
-    assert "warning:" in res.stderr and "bp_register_learnerz" in res.stderr
+    assert res.stderr == f"warning: beerpong plugin 'typo' is skipped: {hint}; fix: rename the function to one of " \
+                         "the hooks in beerpong_core.hookspecs (bp_register_commands, bp_register_learners, " \
+                         "bp_register_scenarios, bp_register_simulators)\n"
+    res = bp(["throw", "--sim", "nosuch"], root)
+    assert res.returncode == 2 and "no simulator named 'nosuch'" in res.stderr and "Traceback" not in res.stderr
 
 
 # ------------------------------------------------------------- duplicates
@@ -254,7 +341,7 @@ def test_third_party_plugin_shows_up_with_distribution_and_version(tmp_path):
     data = json.loads(bp(["plugins", "--json"], root).stdout)
     row = next(r for r in data["plugins"] if r["name"] == "fancy")
     assert row == {"kind": "scenario", "name": "fancy", "distribution": "beerpong-thirdparty", "version": "1.2.3",
-                   "plugin": "thirdparty", "description": "a third-party scenario"}
+                   "plugin": "thirdparty", "description": "a third-party scenario", "error": None}
 
     # its command is part of bp
     res = bp(["--help"], root)
@@ -327,16 +414,312 @@ def bp_register_learners(register):
 '''
 
 
-def test_a_lazy_target_that_does_not_exist_is_listed_then_a_clean_error_and_a_failed_check(tmp_path):
+def test_a_lazy_target_that_does_not_exist_is_listed_as_broken_then_a_clean_error_and_a_failed_check(tmp_path):
     root = fake_distribution(tmp_path / "site", "beerpong-ghost", "0.1", {"ghost": "ghost_mod"}, {"ghost_mod": GHOST})
+    problem = "Lazy('ghost_mod:NoSuchLearner'): module 'ghost_mod' has no 'NoSuchLearner'"
     listed = bp(["plugins"], root)
-    assert listed.returncode == 0 and "ghost" in listed.stdout  # registering is cheap: nothing is imported yet
+    assert listed.returncode == 0, listed.stderr
+    lines = listed.stdout.splitlines()
+    at = next(i for i, ln in enumerate(lines) if ln.split()[:1] == ["ghost"])
+    assert lines[at + 1].strip() == f"cannot import: {problem}", listed.stdout  # marked in the listing ...
+    assert not any("cannot import" in ln for ln in lines[:at] + lines[at + 2:])  # ... and only it
+    assert f"broken learner 'ghost' (plugin 'ghost', beerpong-ghost 0.1): cannot import: {problem}" in listed.stderr
+    assert "bp plugins --check --only ghost" in listed.stderr
+    rows = {r["name"]: r for r in json.loads(bp(["plugins", "--json"], root).stdout)["plugins"]}
+    assert rows["ghost"]["error"] == problem and rows["osp"]["error"] is None
     learn = bp(["learn", "--plugin", "ghost", "--rollouts", "1", "--out", str(tmp_path / "g.h5"), "--quiet"], root)
     assert learn.returncode == 2, learn.stderr
-    assert "Lazy('ghost_mod:NoSuchLearner'): module 'ghost_mod' has no 'NoSuchLearner'" in learn.stderr
+    assert problem in learn.stderr
     assert "Traceback" not in learn.stderr and not (tmp_path / "g.h5").exists()
     check = bp(["plugins", "--check", "--only", "ghost"], root)
     assert check.returncode == 1
-    assert "FAIL  learner   ghost      resolves" in check.stdout and "NoSuchLearner" in check.stdout
+    assert "FAIL  learner  ghost  resolves" in check.stdout and "NoSuchLearner" in check.stdout
     details = bp(["plugins", "--details"], root)
-    assert details.returncode == 0 and "cannot import" in details.stdout
+    assert details.returncode == 0 and f"cannot import: {problem}" in details.stdout
+
+
+LAZY_TARGETS = '''
+from beerpong_core.hookspecs import hookimpl
+from beerpong_core.plugins import Lazy
+
+@hookimpl
+def bp_register_learners(register):
+    register("heavy", Lazy("heavy_learner_mod:Heavy"), description="a fine target in a module not imported yet")
+    register("nameless", Lazy("heavy_learner_mod:Missing"), description="a missing name in that module")
+    register("nowhere", Lazy("no_such_module_anywhere:Learner"), description="a module that does not exist")
+'''
+
+HEAVY = '''
+import os
+open(os.environ["HEAVY_MARKER"], "w").close()  # importing this module is what the listing must not do
+
+if True:
+    class Heavy:
+        name = "heavy"
+'''
+
+
+def test_the_listing_finds_missing_lazy_targets_without_importing_them(tmp_path):
+    root = fake_distribution(tmp_path / "site", "beerpong-lazy", "0.2", {"lazy": "lazy_targets_mod"},
+                             {"lazy_targets_mod": LAZY_TARGETS, "heavy_learner_mod": HEAVY})
+    marker = tmp_path / "imported"
+    env = {"HEAVY_MARKER": str(marker)}
+    res = bp_env(["plugins", "--json"], env, root)
+    assert res.returncode == 0, res.stderr
+    rows = {r["name"]: r for r in json.loads(res.stdout)["plugins"]}
+    assert rows["heavy"]["error"] is None
+    assert rows["nameless"]["error"] == "Lazy('heavy_learner_mod:Missing'): module 'heavy_learner_mod' has no 'Missing'"
+    assert rows["nowhere"]["error"] == ("Lazy('no_such_module_anywhere:Learner'): module 'no_such_module_anywhere' "
+                                        "does not import (ModuleNotFoundError: No module named "
+                                        "'no_such_module_anywhere')")
+    assert not marker.exists(), "bp plugins imported the learner's module to list it"
+    res = bp_env(["plugins", "--details"], env, root)  # --details imports, and says so for what does not
+    assert res.returncode == 0 and marker.exists()
+    assert "cannot import: Lazy('heavy_learner_mod:Missing')" in res.stdout
+
+
+def test_lazy_missing_reads_the_module_s_top_level_only(tmp_path, monkeypatch):
+    import importlib
+
+    (tmp_path / "lazy_static_mod.py").write_text(textwrap.dedent("""
+        import os as operating_system
+        from json import dumps as to_json
+        A: int = 1
+        B = C = 2
+        try:
+            from no_such_optional import D
+        except ImportError:
+            D = None
+        def f():
+            E = 3
+        class G:
+            H = 4
+    """))
+    (tmp_path / "lazy_dynamic_mod.py").write_text("def __getattr__(name):\n    return name\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    importlib.invalidate_caches()
+    found = {n: plugins.Lazy(f"lazy_static_mod:{n}").missing() for n in
+             ("operating_system", "to_json", "A", "B", "C", "D", "f", "G", "G.H", "E", "H")}
+    assert [n for n, problem in found.items() if problem] == ["E", "H"]
+    assert plugins.Lazy("lazy_dynamic_mod:Anything").missing() is None  # taken on trust: resolve() decides
+    assert "lazy_static_mod" not in sys.modules and "lazy_dynamic_mod" not in sys.modules
+
+
+# ------------------------------------------------------------ a plugin's factory raising
+FAULTY = '''
+from dataclasses import dataclass
+from typing import ClassVar
+
+from beerpong_core.errors import ConfigError
+from beerpong_core.hookspecs import hookimpl
+from beerpong_core.learner import BaseLearner
+from beerpong_core.testing import LineSimulator
+
+
+class FarScenario:
+    name = "far"
+    options = {"far": float, "strict": bool}
+
+    def __init__(self, cup, cup_range, seed, far=3.0, strict=False):
+        if far > cup_range[1]:
+            raise ValueError(f"far={far} m lies beyond the cup range")
+        if strict:
+            raise ConfigError("far: strict mode is not ready", "leave strict off")
+        self.far = far
+
+    def cup_distance(self, k):
+        return self.far
+
+    def config(self):
+        return {"far": self.far}
+
+
+class Flaky:
+    name = "flaky"
+
+    def __init__(self, cup, cup_range, seed):
+        raise RuntimeError("flaky cannot start")
+
+
+@dataclass(eq=False, repr=False)
+class Picky(BaseLearner):
+    name: ClassVar[str] = "picky"
+    step: float = 0.1
+
+    def __post_init__(self):
+        if self.step > 1:
+            raise ValueError("step must be at most 1")
+
+    def _propose(self, cup_position):
+        return self.theta_[None, :]
+
+    def _update(self, rollouts):
+        pass
+
+
+def line(**options):
+    if options:
+        raise KeyError(f"line takes no options, got {sorted(options)}")
+    return LineSimulator()
+
+
+@hookimpl
+def bp_register_simulators(register):
+    register("line", line, description="the kit's line simulator")
+
+
+@hookimpl
+def bp_register_learners(register):
+    register("picky", Picky)
+
+
+@hookimpl
+def bp_register_scenarios(register):
+    register("far", FarScenario)
+    register("flaky", Flaky)
+'''
+
+
+def test_a_scenario_factory_raising_for_an_option_is_one_line_naming_plugin_option_and_error(tmp_path):
+    root = fake_distribution(tmp_path / "site", "beerpong-faulty", "0.4", {"faulty": "faulty_mod"},
+                             {"faulty_mod": FAULTY})
+    res = bp(["learn", "--plugin", "picky", "--sim", "line", "--scenario", "far", "--scenario-set", "far=9",
+              "--rollouts", "2", "--out", str(tmp_path / "r.h5"), "--quiet"], root)
+    assert res.returncode == 2, (res.stdout, res.stderr)
+    assert "Traceback" not in res.stderr and not (tmp_path / "r.h5").exists()
+    error, fix = res.stderr.splitlines()
+    assert error == ("Error: scenario 'far' (plugin 'faulty', beerpong-faulty 0.4) failed with --scenario-set far=9.0: "
+                     "ValueError: far=9.0 m lies beyond the cup range")
+    assert fix.startswith("  fix: check the value (bp plugins --details lists what 'far' takes)")
+    assert "report it to the authors of beerpong-faulty" in fix
+
+
+@pytest.fixture
+def faulty_plugin(monkeypatch, fresh_plugins):
+    """FAULTY registered in a fresh registry (in sys.modules, which its dataclass needs)."""
+    mod = types.ModuleType("faulty_plugin")
+    monkeypatch.setitem(sys.modules, "faulty_plugin", mod)
+    exec(textwrap.dedent(FAULTY), mod.__dict__)
+    return fresh_plugins.get_registry(extra_plugins=[mod])
+
+
+def test_every_place_that_builds_a_plugin_turns_its_exception_into_a_user_error(faulty_plugin):
+    from beerpong_core.errors import ConfigError
+    from beerpong_core.executors import SimulatorSpec
+    from beerpong_core.experiment import Experiment
+
+    source = "(plugin 'faulty_plugin')"
+
+    def error_of(build, kind=ConfigError):
+        with pytest.raises(kind) as info:
+            build()
+        assert "\n" not in info.value.problem and info.value.fix
+        assert isinstance(info.value.__cause__, Exception)  # the plugin's own exception, for a Python user
+        return info.value.problem
+
+    assert error_of(lambda: Experiment(learner="picky", simulator="line", scenario="far",
+                                       scenario_settings={"far": 9.0}).build()) == \
+        f"scenario 'far' {source} failed with --scenario-set far=9.0: ValueError: far=9.0 m lies beyond the cup range"
+    assert error_of(lambda: Experiment(learner="picky", simulator="line", scenario="flaky").build(), PluginError) == \
+        (f"scenario 'flaky' {source} failed to build (called with cup=2.8, cup_range=(2.0, 3.7), seed=0): "
+         "RuntimeError: flaky cannot start")
+    assert error_of(lambda: Experiment(learner="picky", learner_settings=["step=3"], simulator="line").build()) == \
+        f"learner 'picky' {source} failed with --set step=3.0: ValueError: step must be at most 1"
+    assert error_of(lambda: Experiment(learner="picky", simulator="line", simulator_options={"width": 2}).build()) \
+        .startswith(f"simulator 'line' {source} failed with simulator option width=2: KeyError:")
+    assert "simulator 'line'" in error_of(lambda: SimulatorSpec("line", {"width": 2}).build())
+    # the plugin's own user error passes as it is
+    with pytest.raises(ConfigError, match="^far: strict mode is not ready"):
+        Experiment(learner="picky", simulator="line", scenario="far", scenario_settings={"strict": True}).build()
+    pytest.importorskip("gymnasium")
+    from beerpong_core.envs import BeerpongEnv
+
+    assert "scenario_settings far=9.0: ValueError" in error_of(
+        lambda: BeerpongEnv(simulator="line", scenario="far", scenario_settings={"far": 9.0}))
+    assert "simulator_options width=2: KeyError" in error_of(
+        lambda: BeerpongEnv(simulator="line", simulator_options={"width": 2}))
+
+
+def test_the_cli_s_simulators_are_built_by_the_shared_helper(faulty_plugin, tmp_path):
+    from click.testing import CliRunner
+
+    from beerpong_core.cli import cli, make_simulator
+    from beerpong_core.testing import assert_user_error
+
+    with pytest.raises(BeerpongError, match="simulator 'line' .* failed with simulator option width=2: KeyError"):
+        make_simulator("line", {"width": 2})
+    res = CliRunner().invoke(cli, ["learn", "--plugin", "picky", "--sim", "line", "--set", "step=3", "--quiet",
+                                   "--rollouts", "1", "--out", str(tmp_path / "r.h5")])
+    assert_user_error(res, "learner 'picky' (plugin 'faulty_plugin') failed with --set step=3.0: ValueError: "
+                           "step must be at most 1")
+
+
+# ------------------------------------------------------------------ bp plugins' columns and details
+LONG_NAMES = '''
+from dataclasses import dataclass
+from typing import ClassVar
+
+from beerpong_core.hookspecs import hookimpl
+from beerpong_core.learner import BaseLearner
+
+
+@dataclass(eq=False, repr=False)
+class AlwaysOne(BaseLearner):
+    name: ClassVar[str] = "always-one-at-a-time"
+    std: float = 0.1
+
+    @property
+    def batch_size(self) -> int:
+        return 1
+
+    def _propose(self, cup_position):
+        return self.theta_[None, :]
+
+    def _update(self, rollouts):
+        pass
+
+
+@dataclass(eq=False, repr=False)
+class Sized(AlwaysOne):
+    name: ClassVar[str] = "sized"
+    n_samples: int = 6
+
+    @property
+    def batch_size(self) -> int:
+        return self.n_samples
+
+
+@hookimpl
+def bp_register_learners(register):
+    register("always-one-at-a-time", AlwaysOne, description="one throw per ask")
+    register("sized", Sized, description="n_samples throws per ask")
+'''
+
+
+def test_bp_plugins_columns_fit_long_names_and_details_give_the_real_batch_size(tmp_path):
+    root = fake_distribution(tmp_path / "site", "beerpong-a-distribution-with-a-long-name", "10.20.30",
+                             {"long": "long_names_mod"}, {"long_names_mod": LONG_NAMES})
+    res = bp(["plugins"], root)
+    assert res.returncode == 0, res.stderr
+    rows = json.loads(bp(["plugins", "--json"], root).stdout)["plugins"]
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("  ") and not ln.startswith("   ")]
+    assert len(lines) == len(rows) >= 9
+    for column in ("distribution", "version", "description"):  # each column starts where it does on every line
+        starts = {ln.index(r[column], len(r["name"]) + 2) for ln, r in zip(lines, rows)}
+        assert len(starts) == 1, (column, res.stdout)
+    details = bp(["plugins", "--details"], root)
+    assert details.returncode == 0, details.stderr
+    text = details.stdout
+    assert "batch size 1; capabilities: warm_start" in text.split("always-one-at-a-time", 1)[1].split("\n")[1]
+    assert "batch size 6 with the defaults (set by n_samples);" in text.split("  sized ", 1)[1].split("\n")[1]
+    if "  cmaes " in text:  # examples/beerpong-cmaes, installed as CONTRIBUTING.md says
+        assert "batch size set by popsize and the number of parameters (known after setup);" in \
+            text.split("  cmaes ", 1)[1].split("\n")[1]
+    assert "set by its hyperparameters" not in text
+    data = {r["name"]: r for r in json.loads(bp(["plugins", "--details", "--json"], root).stdout)["plugins"]}
+    assert (data["always-one-at-a-time"]["batch_size"], data["always-one-at-a-time"]["batch_size_set_by"]) == (1, [])
+    assert (data["sized"]["batch_size"], data["sized"]["batch_size_set_by"]) == (6, ["n_samples"])
+    assert (data["osp"]["batch_size"], data["osp"]["batch_size_set_by"]) == (1, [])
+    if "cmaes" in data:
+        assert (data["cmaes"]["batch_size"], data["cmaes"]["batch_size_set_by"]) == \
+            (None, ["popsize", "the number of parameters"])
