@@ -6,6 +6,12 @@ Drake, h5py and scipy are imported inside the commands that need them.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m beerpong_core.cli: Ctrl-C answered before the imports below (see __main__.py)
+    from .__main__ import answer_ctrl_c_while_starting
+
+    answer_ctrl_c_while_starting()
+
+import contextlib
 import json
 import os
 import sys
@@ -48,20 +54,22 @@ class BpGroup(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            return super().invoke(ctx)
+            with _plugin_warnings_as_lines():
+                return super().invoke(ctx)
         except BeerpongError as exc:
             raise UserError(exc) from None
 
     _plugins_loaded = False
 
-    def _load_plugin_commands(self) -> None:
+    def _load_plugin_commands(self, show_warnings: bool = True) -> None:
         if BpGroup._plugins_loaded:
             return
         BpGroup._plugins_loaded = True
         from .plugins import get_plugin_manager
 
         try:
-            pm = get_plugin_manager()
+            with _plugin_warnings_as_lines(show_warnings):
+                pm = get_plugin_manager()
         except BeerpongError as exc:
             click.echo(f"warning: {exc}", err=True)
             return
@@ -77,11 +85,33 @@ class BpGroup(click.Group):
         return super().list_commands(ctx)
 
     def get_command(self, ctx: click.Context, name: str):
-        self._load_plugin_commands()
+        self._load_plugin_commands(show_warnings=name != "plugins")  # bp plugins lists the broken ones itself
         command = super().get_command(ctx, name)
         if command is not None:
             _whole_summaries(command)
         return command
+
+
+@contextlib.contextmanager
+def _plugin_warnings_as_lines(show: bool = True):
+    """While active, a :class:`~beerpong_core.plugins.PluginWarning` (a plugin skipped as broken) prints as one
+    ``warning: ...`` line (``show``) or not at all; Python would add the file and the source line it is attributed
+    to, which mean nothing to a user of ``bp``.  Other warnings print as usual."""
+    from .plugins import PluginWarning
+
+    previous = warnings.showwarning
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if not issubclass(category, PluginWarning):
+            previous(message, category, filename, lineno, file, line)
+        elif show:
+            click.echo(f"warning: {message}", err=True)
+
+    warnings.showwarning = showwarning
+    try:
+        yield
+    finally:
+        warnings.showwarning = previous
 
 
 def _whole_summaries(command: click.Command) -> None:
@@ -131,6 +161,8 @@ def plugins_cmd(as_json: bool, details: bool, run_checks: bool, only: tuple[str,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         reg = _registry()
+    from .plugins import Lazy
+
     if only and not run_checks:
         raise ConfigError("--only goes with --check", "write bp plugins --check --only NAME")
     if run_checks:
@@ -144,8 +176,11 @@ def plugins_cmd(as_json: bool, details: bool, run_checks: bool, only: tuple[str,
     rows = []
     for kind in ("simulators", "learners", "scenarios"):
         for name, e in sorted(reg.of(kind).items()):
+            # a Lazy target is looked for without importing it (Lazy.missing); --details imports it, and its
+            # error, if any, replaces the quick one
             row = {"kind": kind[:-1], "name": name, "distribution": e.distribution, "version": e.version,
-                   "plugin": e.plugin, "description": e.description}
+                   "plugin": e.plugin, "description": e.description,
+                   "error": e.factory.missing() if isinstance(e.factory, Lazy) else None}
             if details:
                 row.update(_plugin_details(kind, e))
             rows.append(row)
@@ -153,17 +188,24 @@ def plugins_cmd(as_json: bool, details: bool, run_checks: bool, only: tuple[str,
         click.echo(json.dumps({"plugins": rows, "broken": [{"plugin": p, "error": e} for p, e in reg.broken]},
                               indent=1, default=str))
         return
+    # columns as wide as their longest entry
+    width = {k: max((len(str(r[k])) for r in rows), default=0) for k in ("name", "distribution", "version")}
+    indent = " " * (4 + width["name"])
     for kind in ("simulator", "learner", "scenario"):
         click.echo(f"{kind}s:")
         for r in (r for r in rows if r["kind"] == kind):
-            click.echo(f"  {r['name']:<10} {r['distribution']} {r['version']:<8} {r['description']}")
-            if details:
-                for line in _detail_lines(r):
-                    click.echo(f"      {line}")
+            click.echo(f"  {r['name']:<{width['name']}}  {r['distribution']:<{width['distribution']}}  "
+                       f"{r['version']:<{width['version']}}  {r['description']}".rstrip())
+            for line in _detail_lines(r) if details else [f"cannot import: {r['error']}"] if r["error"] else []:
+                click.echo(f"{indent}{line}")
         if not any(r["kind"] == kind for r in rows):
             click.echo("  (none installed)")
     for plugin, err in reg.broken:
         click.echo(f"broken plugin {plugin!r}: {err}", err=True)
+    for r in (r for r in rows if r["error"]):
+        click.echo(f"broken {r['kind']} {r['name']!r} (plugin {r['plugin']!r}, {r['distribution']} {r['version']}): "
+                   f"cannot import: {r['error']}\n  fix: install what it needs, or fix the name in the plugin's "
+                   f"registration (bp plugins --check --only {r['name']})", err=True)
     for w in caught:
         if "beerpong plugin" not in str(w.message):
             click.echo(f"warning: {w.message}", err=True)
@@ -183,53 +225,104 @@ def _plugin_details(kind: str, entry) -> dict[str, Any]:
 
         defaults = {p.name: p.default for p in list(inspect.signature(obj.__init__).parameters.values())[1:]}
         hyper = {k: {"type": type_name(t), "default": defaults.get(k)} for k, t in dict(getattr(obj, "hyperparameters", {})).items()}
-        batch = getattr(obj, "batch_size", 1)
-        return {"hyperparameters": hyper, "capabilities": sorted(getattr(obj, "capabilities", ()) or ()),
-                "batch_size": batch if isinstance(batch, int) else "set by its hyperparameters"}
+        batch, set_by = _batch_size_of_class(obj)
+        return {"error": None, "hyperparameters": hyper, "capabilities": sorted(getattr(obj, "capabilities", ()) or ()),
+                "batch_size": batch, "batch_size_set_by": set_by}
     if kind == "scenarios":
         from .experiment import scenario_options_of
 
-        return {"options": {k: type_name(t) for k, t in scenario_options_of(obj).items()}}
-    return {}
+        import inspect
+
+        options = scenario_options_of(obj)
+        try:  # an option's default is the factory's keyword default (only the options given are passed)
+            params = inspect.signature(obj).parameters
+        except (TypeError, ValueError):
+            params = {}
+        defaults = {k: params[k].default for k in options
+                    if k in params and params[k].default is not inspect.Parameter.empty}
+        return {"error": None, "options": {k: type_name(t) for k, t in options.items()}, "option_defaults": defaults}
+    return {"error": None}
+
+
+def _batch_size_of_class(cls: type) -> tuple[int | None, list[str]]:
+    """``(size, set_by)``: how many rollouts one ``ask`` of learner class ``cls`` returns with the default
+    hyperparameters (None when it is known only after ``setup``), and what it depends on.
+
+    A class attribute (``batch_size: ClassVar[int] = 1``, BaseLearner's default) is the size, whatever the
+    hyperparameters.  A property is read from an instance built with the defaults; what it depends on are the
+    hyperparameters and learned state (``n_params_``) its getter reads.
+    """
+    import inspect
+
+    declared = inspect.getattr_static(cls, "batch_size", 1)
+    if isinstance(declared, int) and not isinstance(declared, bool):
+        return declared, []
+    names = set(getattr(getattr(getattr(declared, "fget", None), "__code__", None), "co_names", ()))
+    set_by = [h for h in dict(getattr(cls, "hyperparameters", {}) or {}) if h in names]
+    if "n_params_" in names:
+        set_by.append("the number of parameters")
+    elif any(n.endswith("_") and not n.startswith("__") for n in names):
+        set_by.append("its learned state")
+    try:
+        size = cls().batch_size
+    except Exception:  # noqa: BLE001 - known after setup only (cmaes with popsize 0), or no defaults
+        size = None
+    return (size if isinstance(size, int) and not isinstance(size, bool) else None), set_by
+
+
+def _batch_size_text(size: int | None, set_by: list[str]) -> str:
+    depends = " and ".join([", ".join(set_by[:-1]), set_by[-1]] if len(set_by) > 1 else set_by)
+    if size is None:
+        return f"batch size set by {depends} (known after setup)" if depends else "batch size known after setup"
+    return f"batch size {size} with the defaults (set by {depends})" if depends else f"batch size {size}"
 
 
 def _detail_lines(row: dict[str, Any]) -> list[str]:
-    if "error" in row:
+    if row.get("error"):
         return [f"cannot import: {row['error']}"]
     lines = []
     if "hyperparameters" in row:
-        lines.append(f"batch size {row['batch_size']}; capabilities: {', '.join(row['capabilities']) or 'none'}")
+        lines.append(f"{_batch_size_text(row['batch_size'], row['batch_size_set_by'])}; "
+                     f"capabilities: {', '.join(row['capabilities']) or 'none'}")
         lines += [f"--set {k}={v['default']}  ({v['type']})" for k, v in row["hyperparameters"].items()]
     if "options" in row:
-        lines += [f"--scenario-set {k}=...  ({t})" for k, t in row["options"].items()] or ["no options"]
+        defaults = row.get("option_defaults", {})
+        lines += [f"--scenario-set {k}={defaults.get(k, '...')}  ({t})" for k, t in row["options"].items()] \
+            or ["no options"]
     return lines
 
 
 def _run_plugin_checks(reg, as_json: bool, only: set[str]) -> None:
-    from .testing import registry_checks
+    from .testing import CheckSkipped, registry_checks
 
+    checks = [c for c in registry_checks(reg) if not only or c.plugin in only]
+    width_kind = max((len(c.kind) for c in checks), default=0)  # columns as wide as their longest entry
+    width_plugin = max((len(c.plugin) for c in checks), default=0)
     results = []
-    for check in registry_checks(reg):
-        if only and check.plugin not in only:
-            continue
+    for check in checks:
+        result = {"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": False, "skipped": False,
+                  "error": None}
         try:
             check()
-            results.append({"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": True, "error": None})
+            result["ok"] = True
+        except CheckSkipped as exc:  # one it depends on failed, and says why
+            result.update(skipped=True, error=str(exc))
         except AssertionError as exc:
-            results.append({"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": False,
-                            "error": str(exc)})
+            result["error"] = str(exc)
         except Exception as exc:  # noqa: BLE001 - a crashing plugin is a failed check, not a crashed bp
-            results.append({"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": False,
-                            "error": f"raised {type(exc).__name__}: {exc}"})
+            result["error"] = f"raised {type(exc).__name__}: {exc}"
+        results.append(result)
         if not as_json:
-            r = results[-1]
-            click.echo(f"{'ok  ' if r['ok'] else 'FAIL'}  {r['kind']:<9} {r['plugin']:<10} {r['check']}"
-                       + ("" if r["ok"] else f"\n      {r['error']}"))
-    failed = [r for r in results if not r["ok"]]
+            r = result
+            click.echo(f"{'ok  ' if r['ok'] else 'skip' if r['skipped'] else 'FAIL'}  {r['kind']:<{width_kind}}  "
+                       f"{r['plugin']:<{width_plugin}}  {r['check']}" + ("" if r["ok"] else f"\n      {r['error']}"))
+    failed = [r for r in results if not r["ok"] and not r["skipped"]]
+    skipped = sum(r["skipped"] for r in results)
     if as_json:
-        click.echo(json.dumps({"checks": results, "failed": len(failed)}, indent=1))
+        click.echo(json.dumps({"checks": results, "failed": len(failed), "skipped": skipped}, indent=1))
     else:
-        click.echo(f"{len(results) - len(failed)} of {len(results)} checks passed", err=True)
+        click.echo(f"{sum(r['ok'] for r in results)} of {len(results)} checks passed"
+                   + (f", {skipped} skipped (a check they depend on failed)" if skipped else ""), err=True)
     if failed or reg.broken:
         for plugin, err in reg.broken:
             click.echo(f"broken plugin {plugin!r}: {err}", err=True)
@@ -289,11 +382,9 @@ def _pick_throw(data: dict, path: str, cup: float | None) -> tuple[Any, float, s
 
 
 def make_simulator(name: str, options: dict[str, Any] | None = None):
-    entry = _registry().get("simulators", name)
-    try:
-        return entry.factory(**(options or {}))
-    except TypeError as exc:
-        raise ConfigError(f"bad option for simulator {name!r}: {exc}", "check the option names") from None
+    from .plugins import call_factory
+
+    return call_factory(_registry().get("simulators", name), options, given_as="simulator option")
 
 
 @cli.command("throw")
@@ -440,11 +531,13 @@ def simulator_of_run(metadata: dict):
 
     spec = SimulatorSpec.of_run(metadata)
     name = spec.name
+    from .plugins import call_factory
+
     entry = _registry().get("simulators", name)
     try:
-        sim = entry.factory(**spec.options)
-    except (TypeError, ValueError, BeerpongError) as exc:
-        raise ConfigError(f"simulator {name!r} cannot be rebuilt from the run's stored configuration: {exc}",
+        sim = call_factory(entry, spec.options, given_as="stored option")
+    except BeerpongError as exc:
+        raise ConfigError(f"simulator {name!r} cannot be rebuilt from the run's stored configuration: {exc.problem}",
                           "install the simulator version the run was recorded with (bp store info names it)") from None
     stored = metadata.get("simulator_config_hash")
     if stored and config_hash(sim.config()) != stored:
@@ -587,7 +680,11 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
         click.echo(f"warm start: {len(exp.prior_)} rollouts from {len(warm)} file(s)", err=True)
     out_path = Path(out) if out is not None else _default_out(learner_name)
     total = exp.total_rollouts(n_rollouts, n_updates)
-    state: dict[str, Any] = {"best": 0.0, "last": 0.0, "succ": 0, "times": []}
+    from .progress import ProgressLines
+
+    # on a terminal click's bar; elsewhere (a pipe, a file) the bar prints its label only, and these lines say more
+    progress = ProgressLines(total, f"{learner_name} on {sim_name}", stream=sys.stderr, quiet=quiet)
+    state: dict[str, Any] = {"last": 0.0}
 
     def on_open(writer) -> None:
         if writer.recovered:
@@ -595,21 +692,17 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
                        f"full); every rollout it stored is kept, and this run is added as {writer.run_id}", err=True)
 
     def status(_) -> str:
-        text = f"best {state['best']:.3f} last {state['last']:.3f} successes {state['succ']}"
-        eta = _eta(state["times"], total)
+        text = f"best {progress.best or 0.0:.3f} last {state['last']:.3f} successes {progress.successes}"
+        eta = progress.eta()
         return text if eta is None else f"{text}  ETA {eta}"
 
     # click's own ETA extrapolates the first rollouts, which carry the start-up (OSP's first model fits): ours
-    # is the median time per rollout of the last 20, shown from the third rollout on
+    # is the rate of the last 30 s (progress.ETA_WINDOW), shown from the third rollout on
     with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=sys.stderr if not quiet else _Null(),
                            show_eta=False, show_pos=True, item_show_func=status) as bar:
         def on_rollout(k: int, r) -> None:
-            import time as _time
-
-            state["best"] = max(state["best"], r.reward)
             state["last"] = r.reward
-            state["succ"] += int(r.success)
-            state["times"].append(_time.perf_counter())
+            progress.rollout(r)
             bar.update(1, r)
 
         result = exp.run(n_rollouts=n_rollouts, n_updates=n_updates, out=out_path, on_rollout=on_rollout,
@@ -629,13 +722,17 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
         updates, n = summary["updates"], summary["rollouts"]
         click.echo(f"{n} rollout{'s' if n != 1 else ''}, {updates} update{'s' if updates != 1 else ''} in "
                    f"{summary['seconds']:.1f} s{' (interrupted)' if result.interrupted else ''}")
-        click.echo(f"first success: {'rollout ' + str(first) if first else 'none'}; successes: {summary['successes']}"
-                   f" ({summary['safe_successes']} within every joint and torque limit)")
+        first_at = f", the first at rollout {first}" if first else ""
+        click.echo(f"successes {summary['successes']} of {n}{first_at} ({summary['safe_successes']} within every "
+                   "joint and torque limit)")
         if summary["saturated"]:
             click.echo(f"torque: {summary['saturated']} of {summary['rollouts']} throws asked a motor for more than "
                        "its limit before release (clipped; see docs/scene.md, 'Torque limits')")
-        click.echo(f"best reward {summary['best_reward']:.4f}; mean reward of the first 10: "
-                   f"{summary['initial_mean_reward']:.4f}, of the last 10: {summary['final_mean_reward']:.4f}")
+        click.echo(f"reward best {summary['best_reward']:.4f}; mean {summary['initial_mean_reward']:.4f} over the "
+                   f"first 10, {summary['final_mean_reward']:.4f} over the last 10")
+        click.echo("  (the reward rates how close the ball came to the cup; a success is the ball in the cup by the "
+                   "game's rule: a throw that comes down a few cm short, against the cup's wall, scores about 0.9 "
+                   "and is no success)")
         why = result.why_no_reward()
         if why:
             click.echo(why)
@@ -652,16 +749,6 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
             click.echo(f"stopped by {signal.Signals(signum).name}; the run is closed, every finished rollout stored",
                        err=True)
         raise SystemExit(128 + int(signum))
-
-
-def _eta(times: list[float], total: int) -> str | None:
-    """The time left, from the median interval between the last 20 rollouts (None before the third)."""
-    if len(times) < 3:
-        return None
-    recent = times[-21:]
-    step = sorted(b - a for a, b in zip(recent, recent[1:]))[(len(recent) - 1) // 2]
-    left = max(0, total - len(times)) * step
-    return f"{int(left) // 60}m{int(left) % 60:02d}s" if left >= 60 else f"{left:.0f}s"
 
 
 def _run_state(run) -> str:
@@ -712,14 +799,19 @@ def store_info(path: str, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps({"store": str(path), "runs": rows}))
         return
-    click.echo(f"{'run':<9} {'learner':<8} {'scenario':<9} {'rollouts':>8} {'successes':>9} {'best':>6}  "
-               f"{'cups (m)':<22} {'simulator':<24} state")
+    header = ("run", "learner", "scenario", "rollouts", "successes", "best", "cups (m)", "simulator", "state")
+    table = []
     for r in rows:
         cups = ", ".join(f"{c:g}" for c in r["cups"][:4]) + (f" (+{len(r['cups']) - 4})" if len(r["cups"]) > 4 else "")
         best = "-" if r["best_reward"] is None else f"{r['best_reward']:.3f}"
-        click.echo(f"{r['run']:<9} {str(r['learner']):<8} {str(r['scenario']):<9} {r['rollouts']:>8} "
-                   f"{r['successes']:>9} {best:>6}  {cups:<22} {r['simulator']} {r['simulator_config_hash']:<15} "
-                   f"{r['state']}")
+        table.append((r["run"], str(r["learner"]), str(r["scenario"]), str(r["rollouts"]), str(r["successes"]), best,
+                      cups, f"{r['simulator']} {r['simulator_config_hash']}", r["state"]))
+    # every column as wide as its longest entry (a plugin's learner, scenario or simulator name may be long)
+    widths = [max([len(h)] + [len(row[i]) for row in table]) for i, h in enumerate(header)]
+    numbers = {3, 4, 5}  # right-aligned
+    for row in [header, *table]:
+        click.echo("  ".join(text.rjust(w) if i in numbers else text.ljust(w)
+                             for i, (text, w) in enumerate(zip(row, widths))).rstrip())
     click.echo(f"{len(rows)} runs, {sum(r['rollouts'] for r in rows)} rollouts", err=True)
 
 
@@ -821,13 +913,20 @@ def main(argv: list[str] | None = None) -> None:
         pressed.append(signum)
         raise KeyboardInterrupt
 
-    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    on_sigint.beerpong_pressed = pressed  # type: ignore[attr-defined]  # a press swallowed by a finaliser still
+    # stops the run before its first batch (learning._StopFlag reads this)
+
+    from .__main__ import replaceable_sigint_handler
+
+    if replaceable_sigint_handler():
         signal.signal(signal.SIGINT, on_sigint)
     try:
         cli.main(args=argv, prog_name="bp", standalone_mode=False)
     except click.exceptions.Exit as exc:
         raise SystemExit(exc.exit_code) from None
     except click.ClickException as exc:
+        if pressed:  # Ctrl-C inside an import that a plugin's factory turned into an error (pydrake's, say)
+            _exit_interrupted()
         exc.show()
         from .store import exit_after_write_failure, write_failed
 

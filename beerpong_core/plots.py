@@ -36,19 +36,26 @@ def _pyplot():
 
 
 def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = None, labels: Sequence[str] | None = None,
-              cups: Sequence[np.ndarray] = ()):
+              cups: Sequence[np.ndarray] = (), order: Sequence[int] | None = None):
     """Ball paths (``ball_trajectory`` of each rollout) in the y-z plane, with table, cup and bounces.
 
     The cups drawn are the rollouts' and ``cups`` (positions (3,) more, e.g. the cup of a throw not yet made).
+    Several rollouts are coloured by their order, which a colour bar keys: ``order`` gives each one's number
+    (its rollout number in the run, say; default 1, 2, ...).
     """
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.2), layout="constrained")
     axis = task.distance_axis
     cmap = plt.get_cmap("viridis")
     many = len(rollouts) > 1
+    numbers = np.arange(1, len(rollouts) + 1) if order is None else np.asarray(order, dtype=float)  # (n,)
+    norm = Normalize(float(numbers.min()), float(max(numbers.max(), numbers.min() + 1))) if many else None
     ys: list[float] = []
     for i, r in enumerate(rollouts):
-        colour = cmap(i / max(len(rollouts) - 1, 1)) if many else "tab:orange"
+        colour = cmap(norm(numbers[i])) if many else "tab:orange"
         label = labels[i] if labels is not None else None
         if r.ball_trajectory is not None and len(r.ball_trajectory):
             traj = np.asarray(r.ball_trajectory, dtype=float)  # (n, 4) [t, x, y, z]
@@ -83,6 +90,11 @@ def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = No
         ax.set_title(title, fontsize=10)
     if labels is not None or task.table_y is not None:
         ax.legend(loc="upper right", fontsize=8)
+    if many:
+        bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.9, pad=0.01)
+        bar.set_label("rollout (order in the run)" if order is not None else "rollout (order)", fontsize=9)
+        bar.ax.tick_params(labelsize=8)
+        bar.ax.yaxis.get_major_locator().set_params(integer=True)
     return fig
 
 

@@ -1,7 +1,7 @@
 """``bp bench``: the paper's protocol on a real dask LocalCluster, the real Drake simulator and a real store.
 
-What is checked: the quick miniature writes every output (store, summary,
-figures, report); the rollouts are identical, compared with ``==``, with 1
+What is checked: a small bench writes every output (store, summary,
+figures, report), and ``--quick`` is the miniature it says; the rollouts are identical, compared with ``==``, with 1
 and 2 workers and after a bench killed with SIGKILL and resumed; the
 summary of the resumed bench equals the uninterrupted one's; ``bp bench
 report`` rebuilds it from the store alone; mistakes are clean errors.
@@ -47,18 +47,31 @@ def comparable(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k not in ("environment", "timing")}
 
 
-def test_quick_static_bench_writes_store_summary_figures_and_report(tmp_path, subprocess_env):
-    out = tmp_path / "quick"
-    t0 = time.perf_counter()
-    result = bp("bench", "static", "--quick", "--workers", "2", "--out", out, "--json", env=subprocess_env)
-    wall = time.perf_counter() - t0
+def test_quick_is_a_miniature_of_the_protocol():
+    """--quick's trials (running them is a minute of the suite; the small bench below runs the same code)."""
+    from beerpong_core.bench.spec import quick_spec
+
+    spec = quick_spec("static")
+    trials = spec.trials_list()
+    assert len(trials) == 18 and {t.learner for t in trials} == {"fd", "power", "osp"}
+    assert {t.learner: t.n_updates for t in trials} == {"fd": 8, "power": 10, "osp": 25}
+    by_learner = {name: [t.cup for t in trials if t.learner == name] for name in ("fd", "power", "osp")}
+    assert by_learner["fd"] == by_learner["power"] == by_learner["osp"] and len(set(by_learner["fd"])) == 6
+    assert all(2.0 <= c <= 3.7 for c in by_learner["fd"])
+
+
+def test_static_bench_writes_store_summary_figures_and_report(tmp_path, subprocess_env):
+    out = tmp_path / "small"
+    budgets = ["--budget-updates", "fd=1", "--budget-updates", "power=2", "--budget-updates", "osp=4"]
+    result = bp("bench", "static", "--learners", "fd,power,osp", "--trials", "2", *budgets, "--workers", "2",
+                "--out", out, "--json", env=subprocess_env)
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)  # stdout is one JSON document; progress went to stderr
-    assert "[18/18]" in result.stderr and "ETA" in result.stderr
-    assert set(summary["learners"]) == {"fd", "power", "osp"} and summary["stored_trials"] == 18
-    for name, n in (("fd", 160), ("power", 100), ("osp", 25)):
+    assert "[6/6]" in result.stderr and "ETA" in result.stderr
+    assert set(summary["learners"]) == {"fd", "power", "osp"} and summary["stored_trials"] == 6
+    for name, n in (("fd", 20), ("power", 20), ("osp", 4)):
         s = summary["learners"][name]
-        assert s["trials_done"] == 6 and s["rollouts"] == n and len(s["success_fraction"]) == n
+        assert s["trials_done"] == 2 and s["rollouts"] == n and len(s["success_fraction"]) == n
         assert all(0.0 <= x <= 1.0 for x in s["reward_mean"])
         assert [t["cup"] for t in s["trials"]] == [t["cup"] for t in summary["learners"]["fd"]["trials"]]
     assert json.loads((out / "summary.json").read_text())["learners"] == summary["learners"]
@@ -67,9 +80,8 @@ def test_quick_static_bench_writes_store_summary_figures_and_report(tmp_path, su
         assert f"({png})" in (out / "report.md").read_text()
     with open_store(out / "rollouts.h5") as store:
         runs = store.runs()
-    assert len(runs) == 18 and all(r.closed for r in runs)
+    assert len(runs) == 6 and all(r.closed for r in runs)
     assert {r.metadata["learner"] for r in runs} == {"fd", "power", "osp"}
-    assert wall < 180, f"--quick took {wall:.0f} s; it must stay within 3 minutes"
 
 
 def test_same_rollouts_with_one_or_two_workers_an_existing_cluster_and_after_a_kill_and_resume(tmp_path,
@@ -83,6 +95,12 @@ def test_same_rollouts_with_one_or_two_workers_an_existing_cluster_and_after_a_k
     assert set(ra) == {"static/fd/0", "static/fd/1", "static/osp/0", "static/osp/1"}
     assert ra == rb  # Rollout ==: every field, bit for bit
     assert comparable(json.loads(a.stdout)) == comparable(json.loads(b.stdout))
+    # stderr a pipe: the rollouts as the workers throw them (fd 2 x 20, osp 2 x 6), not only a line per trial
+    for run in (a, b):
+        progress = [line for line in run.stderr.splitlines() if line.startswith("bench static: ")
+                    and " rollouts (" in line]
+        assert progress and progress[-1].startswith("bench static: 52/52 rollouts (100 %) in "), run.stderr
+        assert len(progress) <= 11 and "best reward" in progress[-1]
 
     # an existing cluster (dask scheduler + dask worker, started single-threaded as the README says)
     env = {**subprocess_env, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -101,6 +119,7 @@ def test_same_rollouts_with_one_or_two_workers_an_existing_cluster_and_after_a_k
         e = bp("bench", "static", *SMALL, "--scheduler", address, "--out", tmp_path / "ext", "--quiet",
                env=subprocess_env)
         assert e.returncode == 0, e.stderr
+        assert "rollouts (" not in e.stderr and "[1/4]" not in e.stderr, e.stderr  # --quiet: no progress at all
     finally:
         for d in daemons:
             os.killpg(d.pid, signal.SIGKILL)
@@ -167,6 +186,92 @@ def test_a_resume_with_another_protocol_is_refused(tmp_path, subprocess_env):
                                                 "cup_range": [2.0, 3.7], "seed": 0, "budget_updates": {}}))
     result = bp("bench", "static", "--learners", "fd", "--trials", "2", "--out", out, "--resume", env=subprocess_env)
     assert result.returncode == 2 and "holds another bench" in result.stderr, result.stderr
+
+
+def test_a_resume_of_a_directory_without_a_bench_is_refused(tmp_path, subprocess_env):
+    """--resume --out DIR, DIR empty (a typo, a wrong path): it started the whole 20-trial bench, silently."""
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    t0 = time.perf_counter()
+    result = bp("bench", "static", *SMALL, "--out", empty, "--resume", env=subprocess_env, timeout=120)
+    assert result.returncode == 2, result.stderr
+    error, fix = result.stderr.strip().splitlines()  # nothing before the error: no "bench static: ..." header
+    assert error == f"Error: --resume: {empty} holds no bench to continue (no bench.json, no rollouts.h5)"
+    assert fix.startswith("  fix: drop --resume to start a new bench there")
+    assert list(empty.iterdir()) == [] and time.perf_counter() - t0 < 60  # no cluster started, nothing written
+    missing = bp("bench", "static", *SMALL, "--out", tmp_path / "nope", "--resume", env=subprocess_env, timeout=120)
+    assert missing.returncode == 2 and "nope does not exist" in missing.stderr and "drop --resume" in missing.stderr
+    assert not (tmp_path / "nope").exists()
+
+
+def _a_worker_started(proc: subprocess.Popen) -> bool:
+    """Whether ``proc`` has started a dask worker process (multiprocessing's spawn) yet."""
+    import psutil
+
+    try:
+        return any("spawn_main" in " ".join(child.cmdline()) for child in psutil.Process(proc.pid).children())
+    except psutil.Error:
+        return False
+
+
+def _stderr_lines(proc: subprocess.Popen) -> tuple[list[str], "threading.Thread"]:
+    """Read ``proc``'s stderr line by line in a thread, as it comes: (the lines so far, the thread)."""
+    import threading
+
+    lines: list[str] = []
+
+    def read() -> None:
+        for line in proc.stderr:
+            lines.append(line)
+
+    thread = threading.Thread(target=read, daemon=True)
+    thread.start()
+    return lines, thread
+
+
+@pytest.mark.parametrize("sig, whom, when", [
+    (signal.SIGTERM, "driver", "rollouts ("),  # timeout, docker stop: the main process, trials running
+    (signal.SIGINT, "group", "rollouts ("),  # Ctrl-C at a terminal: every process of the group, workers too
+    (signal.SIGINT, "group", "a worker starting"),  # ... while the cluster starts its workers
+], ids=["sigterm-to-the-driver-running", "sigint-to-the-group-running", "sigint-to-the-group-starting"])
+def test_a_signal_stops_a_bench_with_its_cluster_closed(sig, whom, when, tmp_path, subprocess_env):
+    """A SIGTERM killed the driver with its LocalCluster open: "resource_tracker: There appear to be 12 leaked
+    semaphore objects"; a Ctrl-C while the workers started killed them ("Nanny failed to start", a traceback).
+    Now the bench stops: the cluster closed, a line says how many trials are stored and how to resume, exit 128 + N,
+    and no process of it is left."""
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen([sys.executable, "-m", "beerpong_core.cli", "bench", "static", *SMALL, "--workers", "1",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, env=subprocess_env)
+    lines, reader = _stderr_lines(proc)
+    try:
+        deadline = time.time() + 300
+        while not (any(when in line for line in lines) if when != "a worker starting" else _a_worker_started(proc)):
+            if proc.poll() is not None or time.time() > deadline:
+                pytest.fail(f"no {when!r} line before the bench ended ({proc.poll()}): {''.join(lines)}")
+            time.sleep(0.02)
+        if whom == "group":
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        proc.wait(timeout=120)
+        reader.join(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    text = "".join(lines)
+    assert proc.returncode == 128 + sig, text
+    assert "leaked semaphore" not in text and "Traceback" not in text, text
+    assert "trials stored in" in text and "--resume" in text, text
+    deadline = time.time() + 30  # the workers and the resource tracker end with the driver
+    while True:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        assert time.time() < deadline, "processes of the stopped bench are left"
+        time.sleep(0.2)
 
 
 def test_quick_shifting_bench_marks_the_moves_and_counts_the_first_throws_after_them(tmp_path, subprocess_env):

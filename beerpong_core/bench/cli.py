@@ -192,7 +192,8 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
          as_json: bool) -> None:
     import datetime
 
-    from .execute import run_bench
+    from ..progress import ProgressLines, is_terminal
+    from .execute import BenchStopped, check_out, run_bench
 
     cores = os.cpu_count() or 1
     if workers is None:
@@ -206,6 +207,7 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
     out_dir = Path(out)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out!r} is a file", "give a directory")
+    check_out(spec, out_dir, resume)  # a mistake in one line, before anything starts or is printed
     t0 = time.perf_counter()
     env = _environment()  # the code this bench runs is the code installed now, not when it ends
 
@@ -228,7 +230,21 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
         where = scheduler or f"a local dask cluster of {workers} worker(s)"
         click.echo(f"bench {spec.kind}: {spec.trials} trials x {len(spec.learners)} learners on {where}; "
                    f"writing {out_dir}", err=True)
-    progress = run_bench(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume, on_trial=on_trial)
+    # a line per trial everywhere; on a pipe or a file (no terminal to watch) also the rollouts as the workers throw
+    # them, every 10 s or tenth of the bench (beerpong_core.progress): a trial can take minutes
+    lines = None if quiet or is_terminal(sys.stderr) else (
+        lambda total: ProgressLines(total, f"bench {spec.kind}", stream=sys.stderr))
+    try:
+        progress = run_bench(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume, on_trial=on_trial,
+                             progress=lines)
+    except BenchStopped as stopped:
+        import signal
+
+        name = signal.Signals(stopped.signum).name
+        click.echo(f"{'(interrupted)' if stopped.signum == signal.SIGINT else 'stopped by ' + name}: "
+                   f"{stopped.progress.done} of {stopped.progress.total} trials stored in {out_dir}, the cluster "
+                   f"closed; continue with the same command and --resume", err=True)
+        raise SystemExit(128 + int(stopped.signum)) from None
     timing = {"wall_seconds": round(time.perf_counter() - t0, 2), "workers": None if scheduler else workers,
               "scheduler": scheduler, "resumed": progress.skipped > 0}
     summary = _finish(out_dir, spec, as_json, timing, env)

@@ -10,7 +10,12 @@
   finished trial as one run of ``DIR/rollouts.h5``, closed.  Only the driver
   writes the store.  A trial's run is written whole after the trial
   finished, so a killed bench leaves complete runs and at most one
-  unclosed run, which ``resume`` runs again.
+  unclosed run, which ``resume`` runs again.  SIGINT, SIGTERM and SIGHUP
+  stop it with the cluster closed (:class:`_StopSignals`, :class:`BenchStopped`).
+* Progress within trials: with ``run_bench(progress=...)`` each worker
+  reports every batch as a dask event (``log_event``), which the driver
+  counts for ``bp bench``'s progress lines off a terminal
+  (:mod:`beerpong_core.progress`).
 
 Workers are started with one BLAS/OpenMP thread: a trial then computes the
 same numbers on any worker, and a bench gives the same rollouts, bit for
@@ -22,7 +27,9 @@ from __future__ import annotations
 import itertools
 
 import json
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -30,7 +37,8 @@ from typing import Any, Callable
 from ..errors import ConfigError
 from .spec import BenchSpec, Trial
 
-__all__ = ["run_trial", "run_bench", "stored_trials", "BenchProgress", "STORE_NAME", "SPEC_NAME"]
+__all__ = ["run_trial", "run_bench", "check_out", "trial_rollouts", "stored_trials", "BenchProgress", "BenchStopped",
+           "STORE_NAME", "SPEC_NAME"]
 
 STORE_NAME = "rollouts.h5"
 SPEC_NAME = "bench.json"
@@ -41,27 +49,69 @@ _SIMULATORS: dict[str, Any] = {}
 def worker_simulator(name: str) -> Any:
     """The simulator ``name`` of this process, built once (Drake diagrams are not picklable, and cost ~1 s)."""
     if name not in _SIMULATORS:
-        from ..plugins import get_registry
+        from ..plugins import call_factory, get_registry
 
-        _SIMULATORS[name] = get_registry().get("simulators", name).factory()
+        _SIMULATORS[name] = call_factory(get_registry().get("simulators", name))
     return _SIMULATORS[name]
 
 
 class _Recorder:
-    """Stands in for a store writer inside a worker: keeps each rollout with its indices."""
+    """Stands in for a store writer inside a worker: keeps each rollout with its indices.
 
-    def __init__(self) -> None:
+    With ``topic``, each batch is also reported to the driver as a dask event (:func:`_batch_event`), which
+    the progress lines of a bench count (``run_bench(progress=...)``).
+    """
+
+    def __init__(self, trial_key: str = "", topic: str | None = None) -> None:
         self.rows: list[tuple[Any, int, int]] = []
+        self.trial_key = trial_key
+        self.topic = topic
 
     def append(self, rollout, *, iteration: int, sample: int) -> None:
         self.rows.append((rollout, iteration, sample))
+        self._report([rollout])
 
     def append_many(self, rollouts, *, iteration: int) -> None:
         self.rows.extend((r, iteration, k) for k, r in enumerate(rollouts))
+        self._report(rollouts)
+
+    def _report(self, rollouts) -> None:
+        if self.topic is not None and rollouts:
+            from distributed import get_worker
+
+            get_worker().log_event(self.topic, _batch_event(self.trial_key, rollouts))
 
 
-def run_trial(trial: Trial, simulator: str = "drake") -> dict[str, Any]:
-    """One trial, start to end; returns ``{"trial", "rows": [(rollout, iteration, sample)], "metadata", "seconds"}``."""
+def _batch_event(trial_key: str, rollouts) -> dict[str, Any]:
+    """What a worker tells the driver of a batch: its trial, how many rollouts, safe successes, best reward."""
+    return {"trial": trial_key, "n": len(rollouts), "successes": sum(bool(r.success and r.safe) for r in rollouts),
+            "best": max(float(r.reward) for r in rollouts)}
+
+
+def trial_rollouts(trials: list[Trial], simulator: str = "drake") -> list[int]:
+    """How many rollouts each trial throws: its ``n_rollouts``, or ``n_updates`` times its learner's batch size
+    (read from the learner set up on the simulator, as a trial sets it up: it may depend on the task)."""
+    from ..experiment import Experiment, batch_size_of
+
+    sizes: dict[str, int] = {}
+    out = []
+    for t in trials:
+        if t.n_rollouts is not None:
+            out.append(int(t.n_rollouts))
+            continue
+        key = json.dumps([t.learner, dict(t.learner_settings)], sort_keys=True, default=str)
+        if key not in sizes:
+            exp = Experiment(learner=t.learner, simulator=worker_simulator(simulator), scenario="static", cup=t.cup,
+                             seed=t.seed, learner_settings=dict(t.learner_settings)).build()
+            sizes[key] = batch_size_of(exp.learner_)
+        out.append(int(t.n_updates or 0) * sizes[key])
+    return out
+
+
+def run_trial(trial: Trial, simulator: str = "drake", progress_topic: str | None = None) -> dict[str, Any]:
+    """One trial, start to end; returns ``{"trial", "rows": [(rollout, iteration, sample)], "metadata", "seconds"}``.
+
+    With ``progress_topic``, every batch is reported as a dask event of that topic as it finishes."""
     from ..experiment import Experiment
     from ..learning import run_learning
     from ..scenarios import ShiftingScenario
@@ -76,7 +126,7 @@ def run_trial(trial: Trial, simulator: str = "drake") -> dict[str, Any]:
         exp = Experiment(learner=trial.learner, simulator=sim, scenario=scenario, seed=trial.seed,
                          learner_settings=dict(trial.learner_settings), warm_start=trial.warm_start)
     exp.build()
-    recorder = _Recorder()
+    recorder = _Recorder(trial.key, progress_topic)
     run_learning(exp.simulator_, exp.learner_, exp.scenario_, n_rollouts=trial.n_rollouts, n_updates=trial.n_updates,
                  writer=recorder)
     return {"trial": trial, "rows": recorder.rows, "metadata": exp.metadata(), "seconds": time.perf_counter() - t0}
@@ -129,53 +179,209 @@ class BenchProgress:
         return (time.perf_counter() - self.started) / ran * left
 
 
-def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | None = None, resume: bool = False,
-              on_trial: Callable[[BenchProgress, Trial, dict | None], None] | None = None) -> BenchProgress:
-    """Run every trial of ``spec`` not yet in ``out/rollouts.h5``; returns the progress record at the end."""
-    out.mkdir(parents=True, exist_ok=True)
+def check_out(spec: BenchSpec, out: Path, resume: bool) -> bool:
+    """Whether ``out`` holds the bench ``spec`` already (to resume); a :class:`ConfigError` when it cannot take it:
+    it holds a bench and ``resume`` is off, or another bench, or (``resume``) none at all."""
     store_path, spec_path = out / STORE_NAME, out / SPEC_NAME
-    if spec_path.exists() or store_path.exists():
-        if not resume:
-            raise ConfigError(f"{out} holds a bench already", "pass --resume to continue it, or give another --out")
-        try:
-            stored_spec = json.loads(spec_path.read_text())
-        except (OSError, ValueError):
-            raise ConfigError(f"{spec_path} is missing or unreadable: cannot tell which bench {out} holds",
-                              "give another --out") from None
-        if BenchSpec.from_dict(stored_spec).fingerprint() != spec.fingerprint():
-            raise ConfigError(f"{out} holds another bench ({stored_spec['kind']}, learners "
-                              f"{','.join(stored_spec['learners'])}, {stored_spec['trials']} trials)",
-                              "resume it with the same options it was started with, or give another --out")
-    else:
+    if not (spec_path.exists() or store_path.exists()):
+        if resume:
+            what = f"holds no bench to continue (no {SPEC_NAME}, no {STORE_NAME})" if out.is_dir() else "does not exist"
+            raise ConfigError(f"--resume: {out} {what}",
+                              "drop --resume to start a new bench there, or give the --out of the stopped bench")
+        return False
+    if not resume:
+        raise ConfigError(f"{out} holds a bench already", "pass --resume to continue it, or give another --out")
+    try:
+        stored_spec = json.loads(spec_path.read_text())
+    except (OSError, ValueError):
+        raise ConfigError(f"{spec_path} is missing or unreadable: cannot tell which bench {out} holds",
+                          "give another --out") from None
+    if BenchSpec.from_dict(stored_spec).fingerprint() != spec.fingerprint():
+        raise ConfigError(f"{out} holds another bench ({stored_spec['kind']}, learners "
+                          f"{','.join(stored_spec['learners'])}, {stored_spec['trials']} trials)",
+                          "resume it with the same options it was started with, or give another --out")
+    return True
+
+
+def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | None = None, resume: bool = False,
+              on_trial: Callable[[BenchProgress, Trial, dict | None], None] | None = None,
+              progress: Callable[[int], Any] | None = None) -> BenchProgress:
+    """Run every trial of ``spec`` not yet in ``out/rollouts.h5``; returns the progress record at the end.
+
+    ``progress(total)``, if given, makes a counter of the ``total`` rollouts the pending trials throw
+    (a :class:`~beerpong_core.progress.ProgressLines`), whose ``add(n, successes, best)`` is told of every
+    batch as a worker finishes it (from dask's event thread).  SIGINT, SIGTERM and SIGHUP stop the bench
+    cleanly (:class:`_StopSignals`): the cluster closed, every finished trial stored, then
+    :class:`BenchStopped`.
+    """
+    store_path, spec_path = out / STORE_NAME, out / SPEC_NAME
+    if not check_out(spec, out, resume):
+        out.mkdir(parents=True, exist_ok=True)
         spec_path.write_text(json.dumps(spec.to_dict(), indent=1))
     trials = spec.trials_list()
     done = stored_trials(store_path)
     pending = [t for t in trials if t.key not in done]
-    progress = BenchProgress(total=len(trials), done=len(trials) - len(pending), skipped=len(trials) - len(pending))
+    record = BenchProgress(total=len(trials), done=len(trials) - len(pending), skipped=len(trials) - len(pending))
     for t in trials:
         if t.key in done:
-            progress.per_learner[t.learner] = progress.per_learner.get(t.learner, 0) + 1
-    if on_trial is not None and progress.skipped:
-        on_trial(progress, None, None)
+            record.per_learner[t.learner] = record.per_learner.get(t.learner, 0) + 1
+    if on_trial is not None and record.skipped:
+        on_trial(record, None, None)
     if not pending:
-        return progress
+        return record
     from ..executors import dask_client
 
-    client, cluster = dask_client(workers, scheduler)
-    try:
-        from distributed import as_completed
+    signals = _StopSignals()
+    with signals:
+        try:
+            client, cluster = dask_client(workers, scheduler)  # a signal meanwhile stops the bench once it is up
+            try:
+                _run_trials(client, spec, pending, store_path, record, on_trial, progress, signals)
+            finally:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+        except _Stop:
+            pass
+    if signals.signum is not None and record.done < record.total:
+        raise BenchStopped(signals.signum, record)
+    return record
 
-        futures = client.map(run_trial, pending, simulator=spec.simulator, pure=False)
-        for future in as_completed(futures):
-            result = future.result()
-            _write_trial(store_path, result, spec)
-            trial = result["trial"]
-            progress.done += 1
-            progress.per_learner[trial.learner] = progress.per_learner.get(trial.learner, 0) + 1
-            if on_trial is not None:
-                on_trial(progress, trial, result)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-    return progress
+
+def _run_trials(client, spec: BenchSpec, pending: list[Trial], store_path: Path, record: BenchProgress, on_trial,
+                progress, signals: "_StopSignals") -> None:
+    """Submit ``pending`` to ``client`` and store each trial as it finishes (see :func:`run_bench`)."""
+    from distributed import as_completed
+
+    counter = topic = totals = None
+    if progress is not None:
+        import uuid
+
+        topic = f"bp-bench-progress-{uuid.uuid4().hex}"
+        counter = _RolloutCounter(progress)
+        client.subscribe_topic(topic, counter.on_event)  # before the trials: the scheduler forwards their events
+        totals = client.submit(trial_rollouts, pending, spec.simulator, pure=False)  # first in the queue
+    futures = client.map(run_trial, pending, simulator=spec.simulator, progress_topic=topic, pure=False)
+    if totals is not None:
+        with signals.waiting():
+            total = sum(totals.result())
+        counter.start(total)
+    finished = as_completed(futures)
+    while True:
+        with signals.waiting():  # a signal while the trials run stops the bench at once
+            future = next(finished, None)
+        if future is None:
+            break
+        result = future.result()
+        _write_trial(store_path, result, spec)
+        trial = result["trial"]
+        record.done += 1
+        record.per_learner[trial.learner] = record.per_learner.get(trial.learner, 0) + 1
+        if counter is not None:
+            counter.trial_done(trial.key, [r for r, _, _ in result["rows"]])
+        if on_trial is not None:
+            on_trial(record, trial, result)
+
+
+class _RolloutCounter:
+    """The bench's rollouts for ``progress`` (a :class:`~beerpong_core.progress.ProgressLines` factory), counted
+    from the workers' batch events (dask's event thread) and made exact by each finished trial's rows (an event
+    may arrive after its trial's result; it is then ignored)."""
+
+    def __init__(self, make: Callable[[int], Any]) -> None:
+        self._make = make
+        self._progress: Any = None
+        self._early: list[tuple[int, int, float | None]] = []  # counts that came before the total was known
+        self._counted: dict[str, list[int]] = {}  # trial key -> [rollouts, successes] counted
+        self._final: set[str] = set()
+        self._lock = threading.Lock()
+
+    def start(self, total: int) -> None:
+        with self._lock:
+            self._progress = self._make(total)
+            for n, successes, best in self._early:
+                self._progress.add(n, successes, best)
+            self._early = []
+
+    def on_event(self, event) -> None:
+        _, msg = event  # (the scheduler's timestamp, what the worker logged)
+        with self._lock:
+            if msg["trial"] in self._final:
+                return
+            counted = self._counted.setdefault(msg["trial"], [0, 0])
+            counted[0] += msg["n"]
+            counted[1] += msg["successes"]
+            self._add(msg["n"], msg["successes"], msg["best"])
+
+    def trial_done(self, key: str, rollouts: list) -> None:
+        with self._lock:
+            counted = self._counted.get(key, [0, 0])
+            self._final.add(key)
+            successes = sum(bool(r.success and r.safe) for r in rollouts)
+            best = max((float(r.reward) for r in rollouts), default=None)
+            self._add(len(rollouts) - counted[0], successes - counted[1], best)
+
+    def _add(self, n: int, successes: int, best: float | None) -> None:
+        if self._progress is None:
+            self._early.append((n, successes, best))
+        else:
+            self._progress.add(n, successes, best)
+
+
+class BenchStopped(Exception):
+    """SIGINT, SIGTERM or SIGHUP (``signum``) stopped a bench: its cluster closed, its finished trials stored
+    (``progress``); ``resume`` continues it."""
+
+    def __init__(self, signum: int, progress: BenchProgress) -> None:
+        super().__init__(f"stopped by signal {signum} after {progress.done} of {progress.total} trials")
+        self.signum = signum
+        self.progress = progress
+
+
+class _Stop(Exception):
+    """Raised by :class:`_StopSignals` in the main thread to leave a wait."""
+
+
+class _StopSignals:
+    """SIGINT, SIGTERM and SIGHUP stop a bench with its dask cluster closed.
+
+    A signal's default ending (SIGTERM, SIGHUP) or a ``KeyboardInterrupt`` raised while the ``LocalCluster``
+    starts killed the driver with the cluster open: its worker processes went with it, but the
+    multiprocessing semaphores the cluster's processes use were never released, and Python's
+    resource tracker said so as the driver died ("There appear to be 12 leaked semaphore objects", 6 per
+    worker).  Here a signal is noted; inside :meth:`waiting` (the driver waiting for a trial) it raises
+    :class:`_Stop` at once, elsewhere (the cluster starting, a trial being stored, the cluster closing) at the
+    next wait, so the cluster is always closed.  Only installed in the main thread.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._armed = False
+        self._handling: Any = None
+
+    def _handler(self, signum, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+        if self._armed:
+            self._armed = False
+            raise _Stop
+
+    @contextmanager
+    def waiting(self):
+        if self.signum is not None:
+            raise _Stop
+        self._armed = True
+        try:
+            yield
+        finally:
+            self._armed = False
+
+    def __enter__(self) -> "_StopSignals":
+        from ..stop_signals import handling
+
+        self._handling = handling(self._handler)
+        self._handling.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._handling.__exit__(*exc)
