@@ -18,7 +18,7 @@ from functools import lru_cache
 
 from beerpong_core.rollout import Rollout
 from beerpong_core.task import Task
-from beerpong_learners.osp import rim_crossing
+from beerpong_learners.osp_targets import rim_crossing
 
 
 @lru_cache(maxsize=1)

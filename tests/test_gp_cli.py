@@ -30,7 +30,8 @@ pytest.importorskip("beerpong_sim_drake")
 pytest.importorskip("beerpong_learners")
 
 from beerpong_learners.gp import GaussianProcess  # noqa: E402
-from beerpong_learners.osp import OneStepPilco, in_forward_model, model_target  # noqa: E402
+from beerpong_learners.osp import OneStepPilco  # noqa: E402
+from beerpong_learners.osp_targets import in_forward_model, model_target  # noqa: E402
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

@@ -22,8 +22,11 @@ from beerpong_core.protocols import Learner, Simulator
 from beerpong_core.rollout import Bounce, Rollout
 from beerpong_core.scenarios import ShiftingScenario, StaticScenario
 from beerpong_learners.fd import FiniteDifferenceLearner, least_squares_gradient
-from beerpong_learners.osp import OneStepPilco, in_forward_model, interval_log_prob, model_target, second_bounce_time
+from beerpong_learners.osp import OneStepPilco
+from beerpong_learners.osp_constraints import Aim, Deadline, FirstBounce, ReleaseBranch, log_factor
+from beerpong_learners.osp_interval import interval_log_prob
 from beerpong_learners.osp_objective import objective_mu_var_and_grad
+from beerpong_learners.osp_targets import in_forward_model, model_target, second_bounce_time
 from beerpong_learners.power import PowerLearner, power_update
 
 P = 15
@@ -337,7 +340,7 @@ def _flight(p1, v, until):
 
 
 def test_model_target_cases():
-    """The d2 the GP learns (osp.py's module docstring), case by case, with numbers worked out by hand."""
+    """The d2 the GP learns (osp_targets.py's module docstring), case by case, with numbers worked out by hand."""
     cup = CUP
     b1 = Bounce(0.4, [0.0, 1.4, 0.82], "table")
     t_down = 2 * 2.0 / G  # leaving b1 with (vy, vz) = (3, 2) m/s, the ball is back at z = 0.82 after 4/g s
@@ -548,7 +551,7 @@ def _lobbing_line_rollouts(sim, rng, n):
     return out
 
 
-def test_osp_deadline_factor_and_score_points_agree_with_the_planner():
+def test_osp_score_points_is_the_planners_objective_without_a_start():
     from beerpong_core.testing import LineSimulator
 
     from beerpong_learners.osp_objective import objective_and_grad
@@ -558,21 +561,41 @@ def test_osp_deadline_factor_and_score_points_agree_with_the_planner():
     learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
     rng = np.random.default_rng(0)
     learner.tell(_lobbing_line_rollouts(sim, rng, 14))
-    assert np.nanstd(learner.t2_) > 0.05  # the deadline model has something to learn
-    learner._fit()
-    deadline = learner._as_factor(learner._deadline_spec())
-    combined = learner._log_factor(2.8)
+    learner.ask(sim.cup_position(2.8))  # fits every model on the 14 points
+    deadline = next(c for c in learner.constraints_ if isinstance(c, Deadline))
+    assert np.nanstd(deadline.y_) > 0.05  # the deadline model has something to learn
+    # the vectorised scores that pick the starts are the planner's objective, log J + sum of log P, over the
+    # constraints that need no start (the release branch needs one)
     thetas = rng.normal(0.0, 0.3, (3, P))
-    for theta in thetas:
-        value, grad = deadline(theta)
-        assert value <= 0.0
-        eps = 1e-6
-        fd = np.array([(deadline(theta + eps * e)[0] - deadline(theta - eps * e)[0]) / (2 * eps) for e in np.eye(P)])
-        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
-    # the vectorised scores that pick the starts are the planner's objective, log J + sum of log P
-    expected = [objective_and_grad(learner.gp_, t, 2.8, learner.b, learner.kappa, log_scale=True)[0] + combined(t)[0]
+    combined = log_factor(learner.constraints_, Aim(2.8))
+    expected = [objective_and_grad(learner.model_, t, 2.8, learner.b, learner.kappa, log_scale=True)[0] + combined(t)[0]
                 for t in thetas]
     np.testing.assert_allclose(learner.score_points(thetas, 2.8), expected, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("settings, kinds", [
+    ({}, [FirstBounce, Deadline, ReleaseBranch]),
+    ({"first_bounce_margin": 0.0}, [Deadline, ReleaseBranch]),
+    ({"deadline": 0.0, "release_window": 0.0}, [FirstBounce]),
+    ({"first_bounce_margin": 0.0, "deadline": 0.0, "release_window": 0.0}, []),  # the paper's OSP
+])
+def test_osp_settings_choose_its_constraints(settings, kinds):
+    from beerpong_core.testing import LineSimulator
+
+    sim = LineSimulator()
+    learner = OneStepPilco(first_bounce_min=1.1, **settings)
+    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
+    assert [type(c) for c in learner.constraints_] == kinds
+    for c in learner.constraints_:
+        if isinstance(c, FirstBounce):
+            assert (c.margin, c.low) == (0.3, 1.1)
+        if isinstance(c, Deadline):
+            assert c.deadline == 2.0  # no task: the paper's 2 s
+        if isinstance(c, ReleaseBranch):
+            assert c.window == 0.02
+    # every point told reaches every constraint's data
+    learner.tell([sim.simulate(x, sim.cup_position(2.8)) for x in np.random.default_rng(0).normal(0.0, 0.3, (4, P))])
+    assert all(len(c.y_) == len(learner.X_) == 4 for c in learner.constraints_)
 
 
 def _line_osp(**settings):
@@ -591,111 +614,33 @@ def _two_branch_rollouts(sim, rng, n):
             for x in rng.normal(0.0, 0.3, (n, P))]
 
 
-def test_osp_branch_factor_keeps_a_plan_in_its_start_branch_and_its_gradient_is_exact():
-    sim, learner = _line_osp()
-    rng = np.random.default_rng(1)
-    learner.tell(_two_branch_rollouts(sim, rng, 30))
-    learner._fit()
-    early = learner._branch_factor(0.05)
-    inside = learner.X_[np.argmin(learner.X_[:, 0])]  # the throw deepest in the early branch
-    across = learner.X_[np.argmax(learner.X_[:, 0])]  # and in the late one
-    assert early(inside)[0] > math.log(0.9)  # in the start's branch: no cost
-    assert early(across)[0] < math.log(0.01)  # in the other branch: all but forbidden
-    assert learner._branch_factor(0.15)(across)[0] > math.log(0.9)
-    for theta in rng.normal(0.0, 0.3, (3, P)):
-        value, grad = early(theta)
-        eps = 1e-6
-        fd = np.array([(early(theta + eps * e)[0] - early(theta - eps * e)[0]) / (2 * eps) for e in np.eye(P)])
-        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
-    assert OneStepPilco(release_window=0.0)._branch_factor(0.05) is None  # 0 turns it off
-
-
 def test_osp_plans_each_start_inside_the_branch_of_its_seed(monkeypatch):
-    """Every SQP group gets the branch factor of its own seed's release time, on top of the target's constraints."""
+    """Every SQP group plans on its seed's branch model, with the constraints at its seed's release time."""
     import beerpong_learners.osp as osp_module
 
     sim, learner = _line_osp(n_seeds=3)
     learner.tell(_two_branch_rollouts(sim, np.random.default_rng(2), 30))
-    factors, made = [], []  # the log_factor of each plan() call; the release times branch factors were made for
+    calls = []  # (first start, model, log_factor) of each plan() call
     real_plan = osp_module.plan
-    real_branch = learner._branch_factor
-    monkeypatch.setattr(learner, "_branch_factor", lambda t: made.append(t) or real_branch(t))
-
-    models = []  # the forward model of each plan() call
 
     def spy(gp, target, b, kappa, starts, bounds, **kw):
-        factors.append(kw["log_factor"])
-        models.append(gp)
+        calls.append((np.array(starts[0]), gp, kw["log_factor"]))
         return real_plan(gp, target, b, kappa, starts, bounds, **kw)
 
     monkeypatch.setattr(osp_module, "plan", spy)
     learner.ask(sim.cup_position(2.8))
-    seeds = learner._start_indices(2.8)
-    assert len(factors) == len(seeds) == 3
-    assert made[:3] == [float(learner.release_[i]) for i in seeds]
-    # and each plans on the forward model of its seed's branch
-    assert [id(m) for m in models] == [id(learner.branch_gps_[int(i)]) for i in seeds]
-    base = learner._log_factor(2.8)
+    assert len(calls) == 3
+    # the seeds: the 3 executed throws the model rates best, best first
+    idx = np.flatnonzero(learner.in_model_)
+    best = idx[np.argsort(-learner.score_points(learner.X_[idx], 2.8), kind="stable")][:3]
+    rows = [int(np.flatnonzero((learner.X_ == start).all(axis=1))[0]) for start, _, _ in calls]
+    assert rows == best.tolist()
     theta = np.full(P, 0.1)
-    for release, factor in zip(made, factors):
-        expected = base(theta)[0] + real_branch(release)(theta)[0]
-        assert factor(theta)[0] == pytest.approx(expected, rel=1e-12, abs=1e-12)
-
-
-def test_osp_branch_model_holds_the_branch_of_its_seed_and_falls_back_to_the_global_model():
-    import beerpong_learners.osp as osp_module
-
-    sim, learner = _line_osp()
-    rollouts = _two_branch_rollouts(sim, np.random.default_rng(3), 30)
-    learner.tell(rollouts)
-    learner._fit()
-    early = [i for i, r in enumerate(rollouts) if r.release_time == 0.05 and learner.in_model_[i]]
-    assert len(early) >= osp_module.BRANCH_MIN_POINTS  # the setup gives the early branch its own model
-    gp = learner._branch_gp(early[0], 0.05)
-    np.testing.assert_array_equal(gp.X_, learner.X_[early])  # that branch's throws, and only those
-    hyper = gp.signal_variance_, gp.length_scales_.copy()  # in the data's units
-    x = np.zeros(P)
-    x[0] = -0.2
-    learner.tell([sim.simulate(x, sim.cup_position(2.8)).replace(release_time=0.05)])  # one more early throw
-    learner._fit()  # no refit due: only the data change
-    assert learner._branch_gp(early[0], 0.05) is gp
-    assert gp.signal_variance_ == pytest.approx(hyper[0], rel=1e-9)  # the hyperparameters kept
-    np.testing.assert_allclose(gp.length_scales_, hyper[1], rtol=1e-9)
-    np.testing.assert_array_equal(gp.X_, learner.X_[early + [30]])
-    _, few = _line_osp()
-    few.tell(rollouts[: osp_module.BRANCH_MIN_POINTS - 1])  # fewer than BRANCH_MIN_POINTS in any branch
-    few._fit()
-    assert few._branch_gp(0, float(few.release_[0])) is None  # the planner then uses the global model
-    _, off = _line_osp(branch_models=False)
-    off.tell(rollouts)
-    off._fit()
-    assert off._branch_gp(early[0], 0.05) is None
-    _, loaded = _line_osp()  # points of a GP model file (bp gp fit --out) carry no release time
-    model_file = _two_branch_rollouts(sim, np.random.default_rng(4), 5)
-    loaded._add(np.array([r.parameters for r in model_file]), np.array([loaded.model_value(r) for r in model_file]))
-    loaded.tell(rollouts)  # the same 30 throws as above, whose early branch has a model of its own there
-    loaded._fit()
-    assert loaded._branch_gp(5 + early[0], 0.05) is None  # their branch is unknown: the global model keeps them
-
-
-@pytest.mark.parametrize("first_bounce_min", [0.0, 1.2])
-def test_osp_first_bounce_factor_gradient_matches_finite_differences(first_bounce_min):
-    from beerpong_core.testing import LineSimulator
-
-    sim = LineSimulator()
-    learner = OneStepPilco(first_bounce_min=first_bounce_min, n_initial=1)
-    learner.setup(P, sim.parameter_bounds(), np.zeros(P), 0)
-    rng = np.random.default_rng(0)
-    learner.tell([sim.simulate(x, sim.cup_position(2.8)) for x in rng.normal(0.0, 0.3, (12, P))])
-    learner._fit()
-    factor = learner._as_factor(learner._first_bounce_spec(2.8))
-    for _ in range(3):
-        theta = rng.normal(0.0, 0.3, P)
-        value, grad = factor(theta)
-        assert value <= 0.0  # the log of a probability
-        eps = 1e-6
-        fd = np.array([(factor(theta + eps * e)[0] - factor(theta - eps * e)[0]) / (2 * eps) for e in np.eye(P)])
-        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
+    for row, (_, model, factor) in zip(rows, calls):
+        assert model is learner.model_.branch_gps_[row]  # its seed's branch model
+        expected = log_factor(learner.constraints_, Aim(2.8, float(learner.release_[row])))
+        assert factor(theta)[0] == expected(theta)[0]
+        assert factor(theta)[0] != log_factor(learner.constraints_, Aim(2.8))(theta)[0]  # the branch factor is on
 
 
 # ------------------------------------------------------------------ warm start from a large store

@@ -35,30 +35,28 @@ def _load_data(paths, allow_mixed: bool, target: str = "rim"):
                           "fit on data of one configuration, or pass --allow-mixed-sim")
     task = _task_of_run(metadata) if metadata else None
     # the data OSP's forward model is fitted on, with OSP's default settings and the scene's rim (docs/learners.md)
-    osp = OneStepPilco(target=target, rim_height=None if task is None else task.rim_height)
-    osp.task_ = task
+    rule = OneStepPilco(target=target, rim_height=None if task is None else task.rim_height).forward_target
     left_out: dict[str, int] = {}
     usable, model = [], []
     for r in rollouts:
         # invalid_parameters records keep the non-finite values they were given: they carry no information
         if not np.all(np.isfinite(r.parameters)):
             reason = "parameters not finite"
-        elif osp.in_model(r):
-            usable.append(r)
-            model.append(r)
-            continue
         else:
             usable.append(r)
-            reason = _why_not_in_model(r)
+            reason = rule.left_out(r)  # the learner's own rule says why (osp_targets.forward_model_left_out)
+            if reason is None:
+                model.append(r)
+                continue
         left_out[reason] = left_out.get(reason, 0) + 1
     if len(model) < 3:
         raise ConfigError(f"only {len(model)} usable rollouts in {', '.join(paths)} (finite parameters, "
                           "first contact on the table)", "a GP needs at least 3 such rollouts")
     X = np.array([r.parameters for r in model])  # (n, P)
-    y = np.array([osp.model_value(r) for r in model])  # (n,)
+    y = np.array([rule.value(r) for r in model])  # (n,)
     names = list(task.parameter_names) if task is not None and task.parameter_names else \
         [f"theta_{i}" for i in range(X.shape[1])]
-    return ModelData(X, y, usable, left_out, target, osp.rim_height_, names, len(rollouts))
+    return ModelData(X, y, usable, left_out, target, rule.rim_height, names, len(rollouts))
 
 
 class ModelData:
@@ -75,16 +73,6 @@ class ModelData:
             return (f"where the ball, flying on from its first bounce, comes down through the cup's rim plane "
                     f"({self.rim_height:.3f} m above the cup position)")
         return "d2, where the second bounce comes down"
-
-
-def _why_not_in_model(r) -> str:
-    if r.status in ("invalid_parameters", "solver_failed", "no_release") or not r.released:
-        return f"status {r.status}" if r.status != "ok" else "never released"
-    if r.n_bounces < 1:
-        return "no contact after release"
-    if r.bounces[0].body != "table":
-        return f"first contact on the {r.bounces[0].body}, not the table"
-    return "no second bounce to learn from"
 
 
 def _task_of_run(metadata: dict):

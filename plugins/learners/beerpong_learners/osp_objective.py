@@ -50,6 +50,7 @@ from scipy.optimize import Bounds, minimize
 from scipy.spatial.distance import cdist
 
 __all__ = [
+    "Predictor",
     "ForwardModel",
     "Candidate",
     "PlanResult",
@@ -67,8 +68,11 @@ __all__ = [
 FloatOrArray = float | NDArray[np.float64]
 
 
-class ForwardModel(Protocol):
-    """What the objective needs from the model (e.g. ``GaussianProcess``)."""
+class Predictor(Protocol):
+    """What the objective and the planner need from a model at one point (e.g. ``GaussianProcess``).
+
+    The learner's forward model (:class:`.osp_forward_model.ForwardModel`) gives one per SQP start.
+    """
 
     X_: NDArray[np.float64]
 
@@ -77,6 +81,10 @@ class ForwardModel(Protocol):
     ) -> tuple[float, float, NDArray[np.float64], NDArray[np.float64]]:
         """Mean, variance and their gradients at one point ``x`` (d,)."""
         ...
+
+
+#: The name :class:`Predictor` had before the learner's forward model became a component of its own.
+ForwardModel = Predictor
 
 
 # ----------------------------------------------------------------------
@@ -162,7 +170,7 @@ def log_objective_mu_var_and_grad(
 
 
 def objective_and_grad(
-    gp: ForwardModel, theta: ArrayLike, target: float, b: float, kappa: float,
+    gp: Predictor, theta: ArrayLike, target: float, b: float, kappa: float,
     log_scale: bool = False,
 ) -> tuple[float, NDArray[np.float64]]:
     """``J(theta)`` and ``dJ/dtheta`` (d,) through the model's mean and variance.
@@ -252,7 +260,7 @@ class PlanResult:
 
 
 def plan(
-    gp: ForwardModel,
+    gp: Predictor,
     target: float,
     b: float,
     kappa: float,
@@ -270,7 +278,7 @@ def plan(
 
     Parameters
     ----------
-    gp : ForwardModel
+    gp : Predictor
         Fitted model, e.g. :class:`beerpong_learners.gp.GaussianProcess`.
     target, b, kappa : float
         Cup position ``t``, reward width ``b`` (a variance) and the weight of
@@ -360,7 +368,7 @@ class _LastPointCache:
     answer is the model's own (bit-identical), so plans do not change.
     """
 
-    def __init__(self, model: ForwardModel) -> None:
+    def __init__(self, model: Predictor) -> None:
         self._model = model
         self.X_ = model.X_
         self._key: bytes | None = None
@@ -374,7 +382,7 @@ class _LastPointCache:
 
 
 def _candidate(
-    gp: ForwardModel, theta: NDArray[np.float64], target: float, b: float, kappa: float,
+    gp: Predictor, theta: NDArray[np.float64], target: float, b: float, kappa: float,
     points: NDArray[np.float64], max_distance: float | None, success: bool, message: str,
     score: float = np.nan, max_var: float | None = None,
 ) -> Candidate:
