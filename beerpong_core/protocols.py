@@ -7,9 +7,7 @@ checks in :mod:`beerpong_core.testing` check behaviour.
 
 A simulator composes its own policy (the Drake simulator, the DMP of
 :mod:`beerpong_core.dmp`) and tells learners the parameter layout in its
-:class:`~beerpong_core.task.Task` (``parameter_names``).  The ``Policy``
-protocol of beerpong 0.1, which nothing used, is deprecated: importing it
-warns.
+:class:`~beerpong_core.task.Task` (``parameter_names``).
 
 Units everywhere: metres, seconds, radians, world frame with ``z`` up and
 ``y`` pointing from the robot to the cup.
@@ -134,7 +132,10 @@ class Learner(Protocol):
     ending in ``_`` (``theta_``, ``best_params_``), set by ``setup``.
     Optional class attributes: ``capabilities`` (``"warm_start"``,
     ``"model_file"``; :data:`beerpong_core.learner.CAPABILITIES`) and
-    ``batch_size`` (rollouts per ``ask``, default 1).
+    ``batch_size`` (rollouts per ``ask``, default 1).  Optional: a
+    ``sources=`` keyword of ``warm_start`` (the stores' paths), and
+    ``summary() -> str``, one line on how the learner used a warm start or a
+    model file, which ``bp learn`` prints.
     :class:`beerpong_core.learner.BaseLearner` provides all of it.
     """
 
@@ -164,41 +165,4 @@ class Learner(Protocol):
     def get_params(self) -> dict[str, Any]:
         """The hyperparameters, as passed to ``__init__``."""
         ...
-
-
-def __getattr__(name: str) -> Any:
-    if name == "Policy":
-        import warnings
-
-        warnings.warn("beerpong_core.protocols.Policy is deprecated and unused: a simulator composes its own policy "
-                      "and describes the parameters in its Task (beerpong_core.task)", DeprecationWarning, stacklevel=2)
-        return _Policy
-    raise AttributeError(f"module 'beerpong_core.protocols' has no attribute {name!r}")
-
-
-@runtime_checkable
-class _Policy(Protocol):
-    """Maps a parameter vector to a joint-space trajectory.
-
-    Attributes
-    ----------
-    n_params:
-        Length of the parameter vector (15 for the paper's DMP).
-    joint_names:
-        Names of the joints the trajectory drives, in column order.
-    """
-
-    n_params: int
-    joint_names: tuple[str, ...]
-
-    def trajectory(self, params: np.ndarray, dt: float, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Integrate the policy.
-
-        ``params``: (n_params,) float.  Returns ``(t, q, qd, qdd)``: times
-        (n,) from 0 to ``duration`` inclusive at spacing ``dt`` (s), joint
-        positions (n, n_joints) rad, velocities rad/s and accelerations rad/s^2.
-        Raises :class:`ValueError` for parameters of the wrong shape or not finite.
-        """
-        ...
-
 

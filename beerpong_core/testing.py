@@ -9,10 +9,13 @@ In a plugin's own test file, three lines run every check, one pytest test each::
         check()
 
 Or call a whole group at once: ``check_learner(MyLearner)``,
-``check_simulator(MySimulator())``, ``check_scenario(MyScenario, cup_range=(2, 3.7))``.
-``bp plugins --check`` runs the same checks on every installed plugin and
-prints a line per check; beerpong's own suite runs them on every registered
-plugin (``tests/test_conformance.py``).
+``check_simulator(MySimulator())``, ``check_scenario(MyScenario, cup_range=(2, 3.7))``;
+or one check alone: every check is a top-level function, listed below
+(``check_learner_tell_prefix(MyLearner)``).  The functions of one kind take the
+same arguments, so ``for check in LEARNER_CHECKS: check(MyLearner)`` runs them
+one by one.  ``bp plugins --check`` runs the same checks on every
+installed plugin and prints a line per check; beerpong's own suite runs them on
+every registered plugin (``tests/test_conformance.py``).
 
 A failed check raises :class:`AssertionError` naming the plugin, the check
 and the missing member or the broken contract (an exception the plugin's
@@ -22,22 +25,69 @@ scenario, owned by ``members``; the learner built with its defaults, owned
 by ``get_params``; the 40-rollout run, owned by ``ask_tell``; a prefix told,
 owned by ``tell_prefix``) raise :class:`CheckSkipped` ("skipped: depends on
 ask_tell, which failed") when it failed, which pytest reports as a skip and
-``bp plugins --check`` as ``skip``.  What is checked:
+``bp plugins --check`` as ``skip``.  Called alone, a check does that work
+itself; the groups (``learner_checks``, ``parametrize_with_checks``,
+``bp plugins --check``) do it once per plugin for all of its checks.
 
-* learners: a ``name``; ``hyperparameters`` naming exactly the ``__init__``
-  keywords, each with a default of the declared type; ``get_params``; known
-  ``capabilities``; ``ask`` within the bounds, of ``batch_size`` rows, for 40
-  rollouts (past any initial design, into the planning); the same proposals
-  for the same seed; learned state in attributes ending ``_``; ``tell``
-  accepting a prefix of the batch; ``warm_start`` with rollouts from other
-  cups; and in the learning loop, one cup per batch and every rollout told.
-* simulators: the protocol's members; a JSON config; the cup range and
-  positions; bounds and initial parameters; determinism; the record of what
-  was simulated; reward in [0, 1]; bad parameters giving
-  ``invalid_parameters`` instead of raising; a ``task()`` consistent with the rest.
-* scenarios: a ``name``; the factory taking ``cup``, ``cup_range`` and
-  ``seed``; declared ``options``; ``cup_distance`` a pure function of ``k``
-  inside the simulator's cup range; a JSON config.
+The checks, each a function of the plugin alone.  Learners, on a
+:class:`LineSimulator`, each ``check_learner_*(learner_cls, *, n_rollouts=40, seed=0)``:
+
+* ``check_learner_has_name``: a ``name`` class attribute, a non-empty str.
+* ``check_learner_hyperparameters``: ``hyperparameters`` names exactly the
+  ``__init__`` keywords, each with a default of the declared type.
+* ``check_learner_get_params``: built with every default, it has the Learner
+  members, and ``get_params()`` returns the ``__init__`` values, which build it again.
+* ``check_learner_capabilities``: only known ``capabilities``; ``model_file``
+  comes with ``load_model``.
+* ``check_learner_ask_tell``: for 40 rollouts (past any initial design, into
+  the planning), ``ask`` returns finite ``(n_batch >= 1, n_params)`` within the
+  bounds and ``tell`` takes the whole batch.
+* ``check_learner_batch_size``: every batch of that run has ``batch_size`` rows.
+* ``check_learner_reproducible``: the same seed gives the same proposals,
+  another seed others.
+* ``check_learner_learned_state``: learned state lives in attributes ending ``_``.
+* ``check_learner_tell_prefix``: ``tell`` accepts a prefix of the batch, and
+  ``ask`` goes on.
+* ``check_learner_warm_start``: after ``warm_start`` with rollouts from other
+  cups, ``ask`` proposes finite parameters.
+* ``check_learner_learning_loop``: in the learning loop under a moving cup, one
+  cup per batch and every rollout told.
+
+Simulators, each ``check_simulator_*(sim, *, n_random=2, seed=0)``, ``sim`` an
+object or a zero-argument factory of one:
+
+* ``check_simulator_members``: it builds, and has the protocol's members, its
+  methods as methods.
+* ``check_simulator_config``: ``config()`` is JSON-serialisable.
+* ``check_simulator_cups``: the cup range, the default cup inside it, and
+  ``cup_position`` (3 finite numbers, ``y`` the distance).
+* ``check_simulator_bounds``: ``parameter_bounds``, and ``initial_parameters``
+  within them.
+* ``check_simulator_simulate``: deterministic, a
+  :class:`~beerpong_core.rollout.Rollout` recording what was simulated, a known
+  status, reward in [0, 1], bounces after the release.
+* ``check_simulator_bad_parameters``: NaN, infinite or mis-shaped parameters
+  give ``invalid_parameters`` and reward 0 instead of raising.
+* ``check_simulator_task``: a ``task()`` consistent with the rest.
+
+Scenarios, each ``check_scenario_*(scenario, *, cup_range=(2.0, 3.7), cup=None,
+n=200)``, ``scenario`` a factory (class) or a ready object:
+
+* ``check_scenario_members``: the factory takes ``cup``, ``cup_range`` and
+  ``seed``; the protocol's members and a ``name``.
+* ``check_scenario_options``: declared ``options`` map names to types, each a
+  keyword of the factory.
+* ``check_scenario_pure``: ``cup_distance`` is a pure function of ``k``.
+* ``check_scenario_in_range``: ``cup_distance(k)`` lies inside the simulator's
+  cup range.
+* ``check_scenario_config``: ``config()`` is JSON-serialisable.
+
+Registered plugins: ``check_entry_resolves(entry)``, the factory of a registry
+:class:`~beerpong_core.plugins.Entry` (a ``Lazy``) imports.
+
+:data:`LEARNER_CHECKS`, :data:`SIMULATOR_CHECKS` and :data:`SCENARIO_CHECKS`
+hold them in the order the groups run them.  A check reports under the name
+after its kind (``check_learner_ask_tell`` as ``ask_tell``).
 """
 
 from __future__ import annotations
@@ -47,17 +97,35 @@ import json
 import math
 import typing
 import unittest
-from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from functools import partial
+from typing import Any, Callable, ClassVar, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from .plugins import resolve
 from .protocols import Learner, Scenario, Simulator
 from .rollout import STATUSES, Bounce, Rollout
 
-__all__ = ["Check", "CheckSkipped", "check_simulator", "check_learner", "check_scenario", "learner_checks",
-           "simulator_checks", "scenario_checks", "registry_checks", "parametrize_with_checks", "LineSimulator", "assert_user_error",
-           "last_json"]
+__all__ = [
+    "Check", "CheckSkipped", "LineSimulator", "LEARNER_ROLLOUTS", "registered",
+    # the groups
+    "check_simulator", "check_learner", "check_scenario", "learner_checks", "simulator_checks", "scenario_checks",
+    "registry_checks", "parametrize_with_checks", "LEARNER_CHECKS", "SIMULATOR_CHECKS", "SCENARIO_CHECKS",
+    # the checks, one by one
+    "check_learner_has_name", "check_learner_hyperparameters", "check_learner_get_params",
+    "check_learner_capabilities", "check_learner_ask_tell", "check_learner_batch_size",
+    "check_learner_reproducible", "check_learner_learned_state", "check_learner_tell_prefix",
+    "check_learner_warm_start", "check_learner_learning_loop",
+    "check_simulator_members", "check_simulator_config", "check_simulator_cups", "check_simulator_bounds",
+    "check_simulator_simulate", "check_simulator_bad_parameters", "check_simulator_task",
+    "check_scenario_members", "check_scenario_options", "check_scenario_pure", "check_scenario_in_range",
+    "check_scenario_config",
+    "check_entry_resolves",
+    # for testing bp commands
+    "assert_user_error", "last_json",
+]
 
 #: Rollouts the learner checks run: past OSP's 8-rollout initial design, well into its planning.
 LEARNER_ROLLOUTS = 40
@@ -77,14 +145,8 @@ class Check:
         return f"{self.kind}:{self.plugin}:{self.name}"
 
     def __call__(self) -> None:
-        try:
+        with _reporting(self.kind, self.plugin, self.name):
             self.run()
-        except CheckSkipped as exc:
-            raise CheckSkipped(f"{self.kind} {self.plugin!r} skips {self.name}: skipped: {exc}") from None
-        except AssertionError as exc:
-            raise AssertionError(f"{self.kind} {self.plugin!r} fails {self.name}: {exc}") from None
-        except Exception as exc:  # the plugin's own code raised: a failure of this check, the traceback kept
-            raise AssertionError(f"{self.kind} {self.plugin!r} fails {self.name}: {type(exc).__name__}: {exc}") from exc
 
 
 class CheckSkipped(unittest.SkipTest):
@@ -92,18 +154,79 @@ class CheckSkipped(unittest.SkipTest):
     skipped, ``bp plugins --check`` as ``skip``)."""
 
 
-class _Shared:
-    """What several checks of one plugin use (the built plugin, the 40-rollout run), each computed once.
+@contextmanager
+def _reporting(kind: str, plugin: str, name: str) -> Iterator[None]:
+    """What the block raises, as check ``name`` of ``plugin`` reports it: ``learner 'x' fails ask_tell: ...``.
 
-    Each is owned by one check (``members``, ``get_params``, ``ask_tell``, ...): that check reports the
-    failure, and every other check needing it is skipped, "depends on ask_tell, which failed", so one fault
-    is one failed check.
+    An :class:`AssertionError` or :class:`CheckSkipped` reported already (by the check function a
+    :class:`Check` runs) passes unchanged; any other exception, the plugin's own, becomes an
+    ``AssertionError`` chained to it.
+    """
+    try:
+        yield
+    except CheckSkipped as exc:
+        if getattr(exc, "check_id", None) is not None:
+            raise
+        raise _reported(CheckSkipped(f"{kind} {plugin!r} skips {name}: skipped: {exc}"), kind, plugin, name) from None
+    except AssertionError as exc:
+        if getattr(exc, "check_id", None) is not None:
+            raise
+        raise _reported(AssertionError(f"{kind} {plugin!r} fails {name}: {exc}"), kind, plugin, name) from None
+    except Exception as exc:  # the plugin's own code raised: a failure of this check, the traceback kept
+        raise _reported(AssertionError(f"{kind} {plugin!r} fails {name}: {type(exc).__name__}: {exc}"),
+                        kind, plugin, name) from exc
+
+
+def _reported(exc: Exception, kind: str, plugin: str, name: str) -> Exception:
+    exc.check_id = f"{kind}:{plugin}:{name}"  # type: ignore[attr-defined]
+    return exc
+
+
+@dataclass(eq=False)
+class _UnderTest:
+    """One plugin under test, and what several of its checks use (the built plugin, the 40-rollout run), each
+    made once.
+
+    A check function called alone makes its own; a group (``learner_checks``, ...) makes one per plugin and
+    passes it to every check function of that plugin in place of the plugin, so the work is done once.  Each
+    shared value is owned by one check (``members``, ``get_params``, ``ask_tell``, ...): that check reports its
+    failure, and every other check needing it is skipped, "depends on ask_tell, which failed", so one fault is
+    one failed check.  :meth:`checking` gives the view of one check (``check``), sharing ``outcomes``.
     """
 
-    def __init__(self) -> None:
-        self.outcomes: dict[str, tuple[bool, Any]] = {}
+    kind: ClassVar[str]
+    target: Any  # the plugin as given: a class, a factory, an object or a Lazy
+    label: str | None = None  # the name the checks report (default: the plugin's name)
+    outcomes: dict[str, tuple[bool, Any]] = field(default_factory=dict)  # owner -> (ok, value or exception)
+    check: str = ""  # the check this view runs
 
-    def get(self, owner: str, compute: Callable[[], Any], caller: str) -> Any:
+    @classmethod
+    def of(cls, plugin: Any, **options: Any) -> Any:
+        """``plugin`` itself when a group passed its shared one, else a new one (the check runs alone)."""
+        return plugin if isinstance(plugin, cls) else cls(plugin, **options)
+
+    @property
+    def resolved(self) -> Any:
+        return resolve(self.target)
+
+    @property
+    def plugin(self) -> str:
+        if self.label:
+            return self.label
+        try:
+            obj = self.resolved
+        except Exception:  # noqa: BLE001 - the check reports it
+            return repr(self.target)
+        return str(getattr(obj, "name", None) or getattr(obj, "__name__", None) or type(obj).__name__)
+
+    @contextmanager
+    def checking(self, name: str) -> Iterator[Any]:
+        """The view of check ``name``; what its block raises is reported as that check's."""
+        with _reporting(self.kind, self.plugin, name):
+            yield replace(self, check=name)
+
+    def once(self, owner: str, compute: Callable[[], Any]) -> Any:
+        """``compute()``, made once; its failure is ``owner``'s to report, and skips every other check."""
         if owner not in self.outcomes:
             try:
                 self.outcomes[owner] = (True, compute())
@@ -114,19 +237,13 @@ class _Shared:
         ok, value = self.outcomes[owner]
         if ok:
             return value
-        if caller == owner:
+        if self.check == owner:
             raise value
         raise CheckSkipped(f"depends on {owner}, which failed")
 
 
-def _fail(message: str) -> None:
+def _fail(message: str) -> typing.NoReturn:
     raise AssertionError(message)
-
-
-def _resolve(obj: Any) -> Any:
-    from .plugins import Lazy
-
-    return obj.resolve() if isinstance(obj, Lazy) else obj
 
 
 def _is_factory(obj: Any, member: str) -> bool:
@@ -162,13 +279,24 @@ def _check_config(obj: Any) -> None:
         _fail(f"config() is not JSON-serialisable: {exc}")
 
 
-# ====================================================================== simulator
-def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str | None = None) -> list[Check]:
-    """The Simulator contract, as named checks; ``sim`` is a simulator or a zero-argument factory of one."""
-    shared = _Shared()
+def _name_of(check: Callable[..., None], kind: str) -> str:
+    """The check's name, as reported: ``check_learner_ask_tell`` -> ``ask_tell``."""
+    return check.__name__.removeprefix(f"check_{kind}_")
 
-    def built() -> Any:
-        obj = _resolve(sim)
+
+# ====================================================================== simulator
+@dataclass(eq=False)
+class _Simulator(_UnderTest):
+    kind: ClassVar[str] = "simulator"
+    n_random: int = 2
+    seed: int = 0
+
+    def built(self) -> Any:
+        """The simulator, built once: a failure to build it or a missing member is ``members``'s."""
+        return self.once("members", self._build)
+
+    def _build(self) -> Any:
+        obj = self.resolved
         s = obj
         if _is_factory(obj, "simulate"):
             try:
@@ -179,18 +307,25 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
                            "initial_parameters", "parameter_bounds"), Simulator)
         return s
 
-    def get(caller: str) -> Any:
-        """The simulator, built once: a failure to build it or a missing member is ``members``'s."""
-        return shared.get("members", built, caller)
 
-    def members() -> None:
-        get("members")
+def check_simulator_members(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
+    """A factory builds the simulator from its defaults; it has every member of
+    :class:`~beerpong_core.protocols.Simulator`, its methods are methods, and ``name`` is a non-empty str."""
+    with _Simulator.of(sim, n_random=n_random, seed=seed).checking("members") as t:
+        t.built()
 
-    def config() -> None:
-        _check_config(get("config"))
 
-    def cups() -> None:
-        s = get("cups")
+def check_simulator_config(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
+    """``config()`` is JSON-serialisable (the store keeps it, and a hash of it, with every run)."""
+    with _Simulator.of(sim, n_random=n_random, seed=seed).checking("config") as t:
+        _check_config(t.built())
+
+
+def check_simulator_cups(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
+    """``cup_range`` is finite with low <= high, ``default_cup`` lies inside it, and ``cup_position(d)`` gives 3
+    finite numbers with ``y`` equal to ``d`` (at both ends of the range and the default)."""
+    with _Simulator.of(sim, n_random=n_random, seed=seed).checking("cups") as t:
+        s = t.built()
         low, high = (float(x) for x in s.cup_range)
         if not (math.isfinite(low) and math.isfinite(high) and low <= high):
             _fail(f"cup_range {s.cup_range!r} must be finite (low, high) with low <= high")
@@ -203,22 +338,31 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
             if abs(cup[1] - d) > 1e-9:
                 _fail(f"cup_position(d)[1] must equal the distance d (y is the distance): {cup[1]} for {d}")
 
-    def bounds() -> None:
-        s = get("bounds")
+
+def check_simulator_bounds(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
+    """``parameter_bounds()`` gives two ``(n_params,)`` arrays with low <= high, and ``initial_parameters(rng)``
+    an ``(n_params,)`` point within them."""
+    with _Simulator.of(sim, n_random=n_random, seed=seed).checking("bounds") as t:
+        s = t.built()
         lo, hi = (np.asarray(b, dtype=float) for b in s.parameter_bounds())
         if not (lo.shape == hi.shape == (s.n_params,) and np.all(lo <= hi)):
             _fail(f"parameter_bounds must be two ({s.n_params},) arrays with low <= high, got {lo.shape}, {hi.shape}")
-        p = np.asarray(s.initial_parameters(np.random.default_rng(seed)), dtype=float)
+        p = np.asarray(s.initial_parameters(np.random.default_rng(t.seed)), dtype=float)
         if p.shape != (s.n_params,):
             _fail(f"initial_parameters gave shape {p.shape}, expected ({s.n_params},)")
         if not np.all((p >= lo) & (p <= hi)):
             _fail("initial_parameters lie outside parameter_bounds; a learner clipping them would not start there")
 
-    def simulate() -> None:
-        s = get("simulate")
-        rng = np.random.default_rng(seed)
+
+def check_simulator_simulate(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
+    """``simulate`` of ``n_random`` initial parameters at the default cup returns a
+    :class:`~beerpong_core.rollout.Rollout`, the same one for the same inputs, with a known status, the
+    parameters and cup it simulated, a reward in [0, 1] and bounces after the release."""
+    with _Simulator.of(sim, n_random=n_random, seed=seed).checking("simulate") as t:
+        s = t.built()
+        rng = np.random.default_rng(t.seed)
         cup = np.asarray(s.cup_position(s.default_cup), dtype=float)
-        for _ in range(n_random):
+        for _ in range(t.n_random):
             p = np.asarray(s.initial_parameters(rng), dtype=float)
             a, b = s.simulate(p, cup), s.simulate(p, cup)
             if not isinstance(a, Rollout):
@@ -236,8 +380,12 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
             if not all(b_.time >= a.release_time - 1e-9 for b_ in a.bounces):
                 _fail("bounces must come after the release")
 
-    def bad_parameters() -> None:
-        s = get("bad_parameters")
+
+def check_simulator_bad_parameters(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
+    """``simulate`` of NaN, infinite or mis-shaped parameters does not raise: it returns status
+    ``invalid_parameters`` and reward 0 (a learner may propose them)."""
+    with _Simulator.of(sim, n_random=n_random, seed=seed).checking("bad_parameters") as t:
+        s = t.built()
         cup = s.cup_position(s.default_cup)
         for bad in (np.full(s.n_params, np.nan), np.full(s.n_params, np.inf), np.zeros(s.n_params + 1)):
             try:
@@ -247,26 +395,42 @@ def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str |
             if not (r.status == "invalid_parameters" and r.reward == 0.0):
                 _fail(f"bad parameters must give status invalid_parameters and reward 0, got {r.status!r}, {r.reward}")
 
-    def task() -> None:
-        from .task import Task, task_of
 
-        s = get("task")
-        t = task_of(s)
-        assert isinstance(t, Task)
-        if t.n_params != s.n_params:
-            _fail(f"task().n_params {t.n_params} differs from n_params {s.n_params}")
+def check_simulator_task(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
+    """The simulator's :class:`~beerpong_core.task.Task` (its ``task()``, or one made of its members) agrees with
+    ``n_params``, ``parameter_bounds()``, ``cup_range`` and ``default_cup``, names ``n_params`` distinct
+    parameters and is JSON-serialisable."""
+    from .task import Task, task_of
+
+    with _Simulator.of(sim, n_random=n_random, seed=seed).checking("task") as t:
+        s = t.built()
+        task = task_of(s)
+        assert isinstance(task, Task)
+        if task.n_params != s.n_params:
+            _fail(f"task().n_params {task.n_params} differs from n_params {s.n_params}")
         lo, hi = (np.asarray(b, dtype=float) for b in s.parameter_bounds())
-        if not (np.array_equal(t.bounds[0], lo) and np.array_equal(t.bounds[1], hi)):
+        if not (np.array_equal(task.bounds[0], lo) and np.array_equal(task.bounds[1], hi)):
             _fail("task().bounds differ from parameter_bounds()")
-        if tuple(t.cup_range) != tuple(float(x) for x in s.cup_range) or t.default_cup != s.default_cup:
+        if tuple(task.cup_range) != tuple(float(x) for x in s.cup_range) or task.default_cup != s.default_cup:
             _fail("task()'s cup_range / default_cup differ from the simulator's")
-        if len(set(t.parameter_names)) != t.n_params:
+        if len(set(task.parameter_names)) != task.n_params:
             _fail("task().parameter_names must be n_params distinct names")
-        json.dumps(t.to_dict())
+        json.dumps(task.to_dict())
 
-    label = label or getattr(_resolve(sim), "name", None) or type(sim).__name__
-    return [Check("simulator", str(label), f.__name__, f)
-            for f in (members, config, cups, bounds, simulate, bad_parameters, task)]
+
+#: Every simulator check, in the order the groups run them.
+SIMULATOR_CHECKS: tuple[Callable[..., None], ...] = (
+    check_simulator_members, check_simulator_config, check_simulator_cups, check_simulator_bounds,
+    check_simulator_simulate, check_simulator_bad_parameters, check_simulator_task)
+
+
+def simulator_checks(sim: Any, *, n_random: int = 2, seed: int = 0, label: str | None = None) -> list[Check]:
+    """The Simulator contract, as named checks; ``sim`` is a simulator or a zero-argument factory of one.
+
+    The checks share one simulator, built once.
+    """
+    shared = _Simulator(sim, label=label, n_random=n_random, seed=seed)
+    return [Check("simulator", shared.plugin, _name_of(f, "simulator"), partial(f, shared)) for f in SIMULATOR_CHECKS]
 
 
 def check_simulator(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
@@ -276,73 +440,114 @@ def check_simulator(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
 
 
 # ======================================================================= scenario
-def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7), cup: float | None = None,
-                    n: int = 200, label: str | None = None) -> list[Check]:
-    """The Scenario contract as named checks; ``scenario`` is a factory (class) or a ready object.
+@dataclass(eq=False)
+class _Scenario(_UnderTest):
+    kind: ClassVar[str] = "scenario"
+    cup_range: tuple[float, float] = (2.0, 3.7)
+    cup: float | None = None
+    n: int = 200
+    made: dict[int, Any] = field(default_factory=dict)  # seed -> the scenario built with it
 
-    A factory is called as the experiment calls it: ``factory(cup=..., cup_range=..., seed=...)``.
-    """
-    cup = float(np.mean(cup_range)) if cup is None else cup
-    state: dict[str, Any] = {}
-    shared = _Shared()
-    target = _resolve(scenario)
-    is_factory = _is_factory(target, "cup_distance")
+    @property
+    def is_factory(self) -> bool:
+        return _is_factory(self.resolved, "cup_distance")
 
-    def make(seed: int) -> Any:
-        if not is_factory:
+    def _make(self, seed: int) -> Any:
+        target = self.resolved
+        if not self.is_factory:
             return target
-        if seed not in state:
+        if seed not in self.made:
+            cup = float(np.mean(self.cup_range)) if self.cup is None else self.cup
             try:
-                state[seed] = target(cup=cup, cup_range=tuple(cup_range), seed=seed)
+                self.made[seed] = target(cup=cup, cup_range=tuple(self.cup_range), seed=seed)
             except TypeError as exc:
                 _fail(f"the factory must accept cup=, cup_range= and seed= keywords: {exc}")
-        return state[seed]
+        return self.made[seed]
 
-    def built() -> Any:
-        s = make(0)
+    def _build(self) -> Any:
+        s = self._make(0)
         _check_members(s, ("name", "cup_distance", "config"), Scenario)
         return s
 
-    def get(caller: str, seed: int = 0) -> Any:
+    def built(self, seed: int = 0) -> Any:
         """The scenario of ``seed``; the first one built, and its members, are ``members``'s to report."""
-        shared.get("members", built, caller)
-        return make(seed)
+        self.once("members", self._build)
+        return self._make(seed)
 
-    def members() -> None:
-        get("members")
 
-    def options() -> None:
+def check_scenario_members(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7), cup: float | None = None,
+                           n: int = 200) -> None:
+    """A factory accepts the keywords the experiment passes, ``factory(cup=..., cup_range=..., seed=...)``; the
+    scenario has every member of :class:`~beerpong_core.protocols.Scenario` and a non-empty str ``name``."""
+    with _Scenario.of(scenario, cup_range=cup_range, cup=cup, n=n).checking("members") as t:
+        t.built()
+
+
+def check_scenario_options(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7), cup: float | None = None,
+                           n: int = 200) -> None:
+    """The declared ``options`` (what ``--scenario-set`` accepts) map names to types, and each is a keyword
+    argument of the factory."""
+    with _Scenario.of(scenario, cup_range=cup_range, cup=cup, n=n).checking("options") as t:
+        target = t.resolved
         declared = getattr(target, "options", {}) or {}
         if not isinstance(declared, typing.Mapping):
             _fail(f"options must map option names to types, got {type(declared).__name__}")
-        if is_factory:
+        if t.is_factory:
             sig = inspect.signature(target)
             accepts_any = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
             missing = [k for k in declared if k not in sig.parameters and not accepts_any]
             if missing:
                 _fail(f"declared options {missing} are not keyword arguments of the factory")
 
-    def pure() -> None:
-        s = get("pure")
-        first = [s.cup_distance(k) for k in range(n)]
-        again = [s.cup_distance(k) for k in reversed(range(n))][::-1]
+
+def check_scenario_pure(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7), cup: float | None = None,
+                        n: int = 200) -> None:
+    """``cup_distance(k)`` is a pure function of ``k``: asked for ``k < n`` in reverse order, it gives the same
+    cups (a run can be replayed)."""
+    with _Scenario.of(scenario, cup_range=cup_range, cup=cup, n=n).checking("pure") as t:
+        s = t.built()
+        first = [s.cup_distance(k) for k in range(t.n)]
+        again = [s.cup_distance(k) for k in reversed(range(t.n))][::-1]
         if first != again:
             _fail("cup_distance(k) must be a pure function of k (asked in another order, it gave other cups)")
 
-    def in_range() -> None:
-        low, high = cup_range
-        for seed in (0, 1, 2) if is_factory else (0,):
-            s = get("in_range", seed)
-            for k in range(n):
+
+def check_scenario_in_range(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7), cup: float | None = None,
+                            n: int = 200) -> None:
+    """``cup_distance(k)`` for ``k < n`` is a finite number inside ``cup_range`` (the simulator's), for seeds 0,
+    1 and 2 of a factory."""
+    with _Scenario.of(scenario, cup_range=cup_range, cup=cup, n=n).checking("in_range") as t:
+        low, high = t.cup_range
+        for seed in (0, 1, 2) if t.is_factory else (0,):
+            s = t.built(seed)
+            for k in range(t.n):
                 d = s.cup_distance(k)
                 if not (isinstance(d, (int, float, np.floating)) and math.isfinite(d) and low - 1e-9 <= d <= high + 1e-9):
                     _fail(f"cup_distance({k}) = {d!r} m lies outside the simulator's cup range [{low}, {high}] m")
 
-    def config() -> None:
-        _check_config(get("config"))
 
-    label = label or getattr(target, "name", None) or type(target).__name__
-    return [Check("scenario", str(label), f.__name__, f) for f in (members, options, pure, in_range, config)]
+def check_scenario_config(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7), cup: float | None = None,
+                          n: int = 200) -> None:
+    """``config()`` is JSON-serialisable (it is stored with the run)."""
+    with _Scenario.of(scenario, cup_range=cup_range, cup=cup, n=n).checking("config") as t:
+        _check_config(t.built())
+
+
+#: Every scenario check, in the order the groups run them.
+SCENARIO_CHECKS: tuple[Callable[..., None], ...] = (
+    check_scenario_members, check_scenario_options, check_scenario_pure, check_scenario_in_range,
+    check_scenario_config)
+
+
+def scenario_checks(scenario: Any, *, cup_range: tuple[float, float] = (2.0, 3.7), cup: float | None = None,
+                    n: int = 200, label: str | None = None) -> list[Check]:
+    """The Scenario contract as named checks; ``scenario`` is a factory (class) or a ready object.
+
+    A factory is called as the experiment calls it: ``factory(cup=..., cup_range=..., seed=...)``, once per
+    seed for all the checks.
+    """
+    shared = _Scenario(scenario, label=label, cup_range=cup_range, cup=cup, n=n)
+    return [Check("scenario", shared.plugin, _name_of(f, "scenario"), partial(f, shared)) for f in SCENARIO_CHECKS]
 
 
 def check_scenario(scenario: Any, n: int = 200, *, cup_range: tuple[float, float] = (2.0, 3.7)) -> None:
@@ -411,97 +616,60 @@ def _init_keywords(cls: type) -> list[inspect.Parameter]:
 
 
 def _fits(value: Any, kind: Any) -> bool:
-    from .experiment import _fits as fits
+    from .settings import _fits as fits
 
     return fits(value, kind)
 
 
-def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0, label: str | None = None) -> list[Check]:
-    """The Learner contract as named checks, run on a :class:`LineSimulator`; ``cls`` is the class (or a :class:`Lazy`)."""
-    from .learner import CAPABILITIES
+@dataclass(eq=False)
+class _Learner(_UnderTest):
+    kind: ClassVar[str] = "learner"
+    n_rollouts: int = LEARNER_ROLLOUTS
+    seed: int = 0
 
-    state: dict[str, Any] = {}
+    @property
+    def cls(self) -> type:
+        return self.resolved
 
-    def klass() -> type:
-        if "cls" not in state:
-            state["cls"] = _resolve(cls)
-        return state["cls"]
+    def built(self) -> Any:
+        """The learner built with every default (as ``bp learn`` builds it): ``get_params``'s to report."""
+        return self.once("get_params", self._construct)
 
-    def sim() -> LineSimulator:
-        return LineSimulator()
-
-    shared = _Shared()
-
-    def construct() -> Any:
-        c = klass()
+    def _construct(self) -> Any:
+        c = self.cls
         try:
             return c()
         except Exception as exc:  # noqa: BLE001
             _fail(f"{c.__name__}() with every hyperparameter at its default (as bp learn builds it) raised "
                   f"{type(exc).__name__}: {exc}")
 
-    def fresh(caller: str, seed_: int = seed):
-        """A new learner, set up on a LineSimulator; building one with the defaults is ``get_params``'s to report."""
+    def fresh(self, seed: int | None = None) -> Any:
+        """A new learner, set up on a LineSimulator (with ``seed``, default the checks' seed)."""
         from .experiment import setup_learner
 
-        shared.get("get_params", construct, caller)
-        lr = klass()()
-        setup_learner(lr, sim(), seed_)
+        self.built()
+        lr = self.cls()
+        setup_learner(lr, LineSimulator(), self.seed if seed is None else seed)
         return lr
 
-    def has_name() -> None:
-        name = getattr(klass(), "name", None)
-        if not (isinstance(name, str) and name):
-            _fail(f"{klass().__name__} has no 'name' (a class attribute: the registered name, e.g. name = \"mine\")")
+    def run(self) -> tuple[list[np.ndarray], Any]:
+        """The ``n_rollouts`` run every later check uses, made once: its failure is ``ask_tell``'s to report."""
+        return self.once("ask_tell", self._whole_run)
 
-    def hyperparameters() -> None:
-        c = klass()
-        if not hasattr(c, "hyperparameters"):
-            _fail(f"{c.__name__} has no 'hyperparameters' (name -> type); subclass beerpong_core.learner.BaseLearner "
-                  "to have it read from __init__")
-        declared = dict(c.hyperparameters)
-        keywords = _init_keywords(c)
-        names = {p.name for p in keywords}
-        if set(declared) != names:
-            _fail(f"hyperparameters {sorted(declared)} must name exactly the __init__ keyword arguments {sorted(names)}")
-        for p in keywords:
-            if p.default is inspect.Parameter.empty:
-                _fail(f"hyperparameter {p.name} needs a default (bp learn builds the learner with none given)")
-            if not _fits(p.default, declared[p.name]):
-                _fail(f"hyperparameter {p.name} is declared {getattr(declared[p.name], '__name__', declared[p.name])} "
-                      f"but defaults to {p.default!r}")
+    def told_prefixes(self) -> None:
+        """A prefix of the batch told, three times: its failure is ``tell_prefix``'s to report."""
+        self.once("tell_prefix", self._prefixes)
 
-    def get_params() -> None:
-        c = klass()
-        lr = shared.get("get_params", construct, "get_params")
-        _check_members(lr, ("name", "hyperparameters", "setup", "warm_start", "ask", "tell", "get_params"), Learner,
-                       check_name=False)  # has_name checks the name
-        expected = {p.name: p.default for p in _init_keywords(c)}
-        if lr.get_params() != expected:
-            _fail(f"get_params() must return the __init__ values {expected}, got {lr.get_params()}")
-        again = c(**lr.get_params())
-        if again.get_params() != lr.get_params():
-            _fail("cls(**get_params()).get_params() must give the same values")
-
-    def capabilities() -> None:
-        c = klass()
-        caps = set(getattr(c, "capabilities", ()) or ())
-        unknown = caps - set(CAPABILITIES)
-        if unknown:
-            _fail(f"unknown capabilities {sorted(unknown)}; known: {list(CAPABILITIES)}")
-        if "model_file" in caps and not callable(getattr(c, "load_model", None)):
-            _fail("declares 'model_file' but has no load_model(path)")
-
-    def whole_run() -> tuple[list[np.ndarray], Any]:
+    def _whole_run(self) -> tuple[list[np.ndarray], Any]:
         from .task import task_of
 
-        s = sim()
-        lr = fresh("ask_tell")
+        s = LineSimulator()
+        lr = self.fresh()
         lo, hi = s.parameter_bounds()
         names = task_of(s).parameter_names
         asked, done = [], 0
         cup = s.cup_position(s.default_cup)
-        while done < n_rollouts:
+        while done < self.n_rollouts:
             try:
                 batch = np.asarray(lr.ask(cup))
             except Exception as exc:  # noqa: BLE001
@@ -528,52 +696,9 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
             done += len(batch)
         return asked, lr
 
-    def run(caller: str) -> tuple[list[np.ndarray], Any]:
-        """The 40-rollout run every later check uses, made once: its failure is ``ask_tell``'s to report."""
-        return shared.get("ask_tell", whole_run, caller)
-
-    def ask_tell() -> None:
-        run("ask_tell")
-
-    def batch_size() -> None:
-        from .experiment import batch_size_of
-
-        asked, lr = run("batch_size")
-        declared = batch_size_of(lr)
-        sizes = sorted({len(b) for b in asked})
-        if sizes != [declared]:
-            _fail(f"batch_size is {declared} but ask returned batches of {sizes} (bp learn --updates counts on it)")
-
-    def reproducible() -> None:
-        first, _ = run("reproducible")
-        again, other = fresh("reproducible", seed), fresh("reproducible", seed + 1000)
-        s = sim()
-        cup = s.cup_position(s.default_cup)
-        same = True
-        for i, batch in enumerate(first):
-            b = np.asarray(again.ask(cup))
-            if not np.array_equal(b, batch):
-                _fail(f"the same seed must give the same proposals (batch {i} differs)")
-            again.tell([s.simulate(p, cup) for p in b])
-            if i < 3:  # a few batches of another seed
-                o = np.asarray(other.ask(cup))
-                same = same and np.array_equal(o, batch)
-                other.tell([s.simulate(p, cup) for p in o])
-        if same:
-            _fail("a different seed gave the same first proposals: is the seed passed to setup used?")
-
-    def learned_state() -> None:
-        _, fitted = run("learned_state")
-        c = klass()
-        before = set(vars(c()))
-        new = set(vars(fitted)) - before
-        bad = [n for n in new if not n.startswith("_") and not n.endswith("_")]
-        if bad:
-            _fail(f"learned state must live in attributes ending in '_' (set by setup): {sorted(bad)}")
-
-    def prefixes() -> None:
-        s = sim()
-        lr = fresh("tell_prefix")
+    def _prefixes(self) -> None:
+        s = LineSimulator()
+        lr = self.fresh()
         cup = s.cup_position(s.default_cup)
         for _ in range(3):
             batch = np.asarray(lr.ask(cup))
@@ -588,15 +713,138 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
         if batch.ndim != 2 or not np.all(np.isfinite(batch)):
             _fail("after tell() of a prefix of the batch, ask() must still propose finite parameters")
 
-    def tell_prefix() -> None:
-        run("tell_prefix")
-        shared.get("tell_prefix", prefixes, "tell_prefix")
 
-    def warm_start() -> None:
-        run("warm_start")
-        s = sim()
-        lr = fresh("warm_start")
-        caps = set(getattr(klass(), "capabilities", ()) or ())
+def check_learner_has_name(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """The class has a ``name``, a non-empty str class attribute: the name it is registered under."""
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("has_name") as t:
+        name = getattr(t.cls, "name", None)
+        if not (isinstance(name, str) and name):
+            _fail(f"{t.cls.__name__} has no 'name' (a class attribute: the registered name, e.g. name = \"mine\")")
+
+
+def check_learner_hyperparameters(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """``hyperparameters`` (name -> type) names exactly the keyword arguments of ``__init__``, and each has a
+    default of its declared type (``bp learn`` builds the learner with none given, ``--set`` checks the type)."""
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("hyperparameters") as t:
+        c = t.cls
+        if not hasattr(c, "hyperparameters"):
+            _fail(f"{c.__name__} has no 'hyperparameters' (name -> type); subclass beerpong_core.learner.BaseLearner "
+                  "to have it read from __init__")
+        declared = dict(c.hyperparameters)
+        keywords = _init_keywords(c)
+        names = {p.name for p in keywords}
+        if set(declared) != names:
+            _fail(f"hyperparameters {sorted(declared)} must name exactly the __init__ keyword arguments {sorted(names)}")
+        for p in keywords:
+            if p.default is inspect.Parameter.empty:
+                _fail(f"hyperparameter {p.name} needs a default (bp learn builds the learner with none given)")
+            if not _fits(p.default, declared[p.name]):
+                _fail(f"hyperparameter {p.name} is declared {getattr(declared[p.name], '__name__', declared[p.name])} "
+                      f"but defaults to {p.default!r}")
+
+
+def check_learner_get_params(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """``cls()`` builds the learner with every default; it has every member of
+    :class:`~beerpong_core.protocols.Learner`; ``get_params()`` returns the ``__init__`` values, and
+    ``cls(**get_params())`` gives the same ones."""
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("get_params") as t:
+        c = t.cls
+        lr = t.built()
+        _check_members(lr, ("name", "hyperparameters", "setup", "warm_start", "ask", "tell", "get_params"), Learner,
+                       check_name=False)  # has_name checks the name
+        expected = {p.name: p.default for p in _init_keywords(c)}
+        if lr.get_params() != expected:
+            _fail(f"get_params() must return the __init__ values {expected}, got {lr.get_params()}")
+        again = c(**lr.get_params())
+        if again.get_params() != lr.get_params():
+            _fail("cls(**get_params()).get_params() must give the same values")
+
+
+def check_learner_capabilities(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """Every declared ``capabilities`` entry is one of :data:`beerpong_core.learner.CAPABILITIES`, and
+    ``"model_file"`` comes with a ``load_model(path)``."""
+    from .learner import CAPABILITIES
+
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("capabilities") as t:
+        c = t.cls
+        caps = set(getattr(c, "capabilities", ()) or ())
+        unknown = caps - set(CAPABILITIES)
+        if unknown:
+            _fail(f"unknown capabilities {sorted(unknown)}; known: {list(CAPABILITIES)}")
+        if "model_file" in caps and not callable(getattr(c, "load_model", None)):
+            _fail("declares 'model_file' but has no load_model(path)")
+
+
+def check_learner_ask_tell(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """For ``n_rollouts`` rollouts on a :class:`LineSimulator` (past any initial design, into the planning),
+    ``ask`` returns finite ``(n_batch >= 1, n_params)`` parameters within the bounds ``setup`` received, and
+    ``tell`` takes the whole batch, neither raising."""
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("ask_tell") as t:
+        t.run()
+
+
+def check_learner_batch_size(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """Every batch ``ask`` returned in that run has ``batch_size`` rows (``bp learn --updates`` counts on it)."""
+    from .experiment import batch_size_of
+
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("batch_size") as t:
+        asked, lr = t.run()
+        declared = batch_size_of(lr)
+        sizes = sorted({len(b) for b in asked})
+        if sizes != [declared]:
+            _fail(f"batch_size is {declared} but ask returned batches of {sizes} (bp learn --updates counts on it)")
+
+
+def check_learner_reproducible(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """A learner set up with the same seed and told the same rollouts proposes the same batches as that run; one
+    set up with another seed proposes other first batches (the seed ``setup`` receives is used)."""
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("reproducible") as t:
+        first, _ = t.run()
+        again, other = t.fresh(t.seed), t.fresh(t.seed + 1000)
+        s = LineSimulator()
+        cup = s.cup_position(s.default_cup)
+        same = True
+        for i, batch in enumerate(first):
+            b = np.asarray(again.ask(cup))
+            if not np.array_equal(b, batch):
+                _fail(f"the same seed must give the same proposals (batch {i} differs)")
+            again.tell([s.simulate(p, cup) for p in b])
+            if i < 3:  # a few batches of another seed
+                o = np.asarray(other.ask(cup))
+                same = same and np.array_equal(o, batch)
+                other.tell([s.simulate(p, cup) for p in o])
+        if same:
+            _fail("a different seed gave the same first proposals: is the seed passed to setup used?")
+
+
+def check_learner_learned_state(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """Every public attribute the run added to the learner (beyond those of ``cls()``) ends in ``_``: learned
+    state is kept apart from the hyperparameters."""
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("learned_state") as t:
+        _, fitted = t.run()
+        before = set(vars(t.cls()))
+        new = set(vars(fitted)) - before
+        bad = [n for n in new if not n.startswith("_") and not n.endswith("_")]
+        if bad:
+            _fail(f"learned state must live in attributes ending in '_' (set by setup): {sorted(bad)}")
+
+
+def check_learner_tell_prefix(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """``tell`` accepts a prefix of the batch (a run cut by its budget or by Ctrl-C tells the rollouts that
+    finished), three times over, and ``ask`` then still proposes finite parameters."""
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("tell_prefix") as t:
+        t.run()
+        t.told_prefixes()
+
+
+def check_learner_warm_start(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """After ``warm_start`` with rollouts at four other cups, ``ask`` at a new cup proposes finite parameters (and
+    a learner declaring the ``"warm_start"`` capability takes their rollouts in ``tell``)."""
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("warm_start") as t:
+        t.run()
+        s = LineSimulator()
+        lr = t.fresh()
+        caps = set(getattr(t.cls, "capabilities", ()) or ())
         stored = [s.simulate(s.initial_parameters(np.random.default_rng(k)), s.cup_position(d))
                   for k, d in enumerate((2.2, 2.5, 3.3, 3.6))]
         lr.warm_start(stored)
@@ -607,14 +855,19 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
         if "warm_start" in caps:
             lr.tell([s.simulate(p, cup) for p in batch])
 
-    def learning_loop() -> None:
-        from .learning import run_learning
-        from .scenarios import ShiftingScenario
 
-        run("learning_loop")
-        shared.get("tell_prefix", prefixes, "learning_loop")  # the loop's last batch is cut: a prefix again
-        s = sim()
-        lr = fresh("learning_loop")
+def check_learner_learning_loop(learner_cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """In the learning loop (:func:`beerpong_core.learning.run_learning`, 23 rollouts under a cup that moves every
+    3), each batch is thrown at the one cup it was asked for and every evaluated rollout is told, the cut last
+    batch too."""
+    from .learning import run_learning
+    from .scenarios import ShiftingScenario
+
+    with _Learner.of(learner_cls, n_rollouts=n_rollouts, seed=seed).checking("learning_loop") as t:
+        t.run()
+        t.told_prefixes()  # the loop's last batch is cut: a prefix again
+        s = LineSimulator()
+        lr = t.fresh()
         told: list[list[Rollout]] = []
         asked: list[tuple[np.ndarray, int]] = []
         original_ask, original_tell = lr.ask, lr.tell
@@ -631,69 +884,69 @@ def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 
         lr.ask, lr.tell = ask, tell
         n = 23  # not a multiple of the common batch sizes: the last batch is cut
         result = run_learning(s, lr, ShiftingScenario(cup_range=s.cup_range, every=3, seed=1), n_rollouts=n)
-        if sum(len(t) for t in told) != len(result.rollouts) or len(result.rollouts) != n:
+        if sum(len(b) for b in told) != len(result.rollouts) or len(result.rollouts) != n:
             _fail(f"every evaluated rollout must be told: {len(result.rollouts)} evaluated, "
-                  f"{sum(len(t) for t in told)} told")
+                  f"{sum(len(b) for b in told)} told")
         for (cup, _), batch in zip(asked, told):
             if not all(np.array_equal(r.cup_position, cup) for r in batch):
                 _fail("a batch must be thrown at the one cup it was asked for")
 
-    label = label or getattr(_resolve(cls), "name", None) or getattr(_resolve(cls), "__name__", "?")
-    return [Check("learner", str(label), f.__name__, f)
-            for f in (has_name, hyperparameters, get_params, capabilities, ask_tell, batch_size, reproducible,
-                      learned_state, tell_prefix, warm_start, learning_loop)]
+
+#: Every learner check, in the order the groups run them.
+LEARNER_CHECKS: tuple[Callable[..., None], ...] = (
+    check_learner_has_name, check_learner_hyperparameters, check_learner_get_params, check_learner_capabilities,
+    check_learner_ask_tell, check_learner_batch_size, check_learner_reproducible, check_learner_learned_state,
+    check_learner_tell_prefix, check_learner_warm_start, check_learner_learning_loop)
 
 
-def check_learner(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0, n_rounds: int | None = None) -> None:
-    """Run every learner check on the class ``cls`` (``n_rounds``, of beerpong 0.1, is deprecated: use ``n_rollouts``)."""
-    if n_rounds is not None:
-        import warnings
+def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0, label: str | None = None) -> list[Check]:
+    """The Learner contract as named checks, run on a :class:`LineSimulator`; ``cls`` is the class (or a :class:`Lazy`).
 
-        warnings.warn("check_learner(n_rounds=...) is deprecated: the checks run n_rollouts rollouts (default 40, "
-                      "past an initial design)", DeprecationWarning, stacklevel=2)
+    The checks share the learner built with its defaults, the ``n_rollouts`` run and the prefix told, each made
+    once.
+    """
+    shared = _Learner(cls, label=label, n_rollouts=n_rollouts, seed=seed)
+    return [Check("learner", shared.plugin, _name_of(f, "learner"), partial(f, shared)) for f in LEARNER_CHECKS]
+
+
+def check_learner(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0) -> None:
+    """Run every learner check on the class ``cls``."""
     for check in learner_checks(cls, n_rollouts=n_rollouts, seed=seed):
         check()
 
 
 # ======================================================================= plugins
+def check_entry_resolves(entry: Any) -> None:
+    """The factory of a registry :class:`~beerpong_core.plugins.Entry` resolves: a ``Lazy`` names a module that
+    imports and a name it has."""
+    with _reporting(entry.kind[:-1], entry.name, "resolves"):
+        try:
+            resolve(entry.factory)
+        except Exception as exc:  # noqa: BLE001
+            _fail(f"its registered factory {entry.factory!r} does not import: {type(exc).__name__}: {exc}")
+
+
 def registry_checks(registry: Any = None, *, kinds: Sequence[str] = ("simulators", "learners", "scenarios")) -> list[Check]:
     """Every check on every registered plugin (what ``bp plugins --check`` runs).
 
-    A registered factory that does not resolve (a :class:`~beerpong_core.plugins.Lazy`
-    naming a missing module or class) gives one failing ``resolves`` check.
+    Each plugin's checks start with ``resolves`` (:func:`check_entry_resolves`); a registered factory that
+    does not resolve (a :class:`~beerpong_core.plugins.Lazy` naming a missing module or class) has that one
+    check only, failing.
     """
     from .plugins import get_registry
 
     reg = get_registry() if registry is None else registry
+    groups = {"simulators": simulator_checks, "learners": learner_checks, "scenarios": scenario_checks}
     out: list[Check] = []
-    cup_range: tuple[float, float] = (2.0, 3.7)
     for kind in kinds:
         for name, entry in sorted(reg.of(kind).items()):
-            label = name
-
-            def resolves(entry=entry) -> None:
-                _resolve(entry.factory)
-
+            out.append(Check(kind[:-1], name, "resolves", partial(check_entry_resolves, entry)))
             try:
-                _resolve(entry.factory)
-            except Exception:  # noqa: BLE001 - reported by the check itself
-                out.append(Check(kind[:-1], label, "resolves", lambda entry=entry: _resolve_or_fail(entry)))
+                resolve(entry.factory)
+            except Exception:  # noqa: BLE001 - reported by the resolves check
                 continue
-            out.append(Check(kind[:-1], label, "resolves", resolves))
-            if kind == "simulators":
-                out += simulator_checks(entry.factory, label=label)
-            elif kind == "learners":
-                out += learner_checks(entry.factory, label=label)
-            else:
-                out += scenario_checks(entry.factory, cup_range=cup_range, label=label)
+            out += groups[kind](entry.factory, label=name)
     return out
-
-
-def _resolve_or_fail(entry: Any) -> None:
-    try:
-        _resolve(entry.factory)
-    except Exception as exc:  # noqa: BLE001
-        _fail(f"its registered factory {entry.factory!r} does not import: {type(exc).__name__}: {exc}")
 
 
 def parametrize_with_checks(learners: Iterable[Any] = (), simulators: Iterable[Any] = (),
@@ -712,6 +965,47 @@ def parametrize_with_checks(learners: Iterable[Any] = (), simulators: Iterable[A
     for sc in scenarios:
         checks += scenario_checks(sc, cup_range=cup_range)
     return pytest.mark.parametrize("check", checks, ids=[c.id for c in checks])
+
+
+# ============================================================= registering plugins under test
+@contextmanager
+def registered(*, simulators: dict[str, Any] | None = None, learners: dict[str, Any] | None = None,
+               scenarios: dict[str, Any] | None = None) -> Iterator[Any]:
+    """Within the block, these factories are registered by name beside the installed plugins.
+
+    For tests that run a plugin under development (or the kit's :class:`LineSimulator`) through beerpong's
+    own assembly, which takes registered names only (a :class:`~beerpong_core.spec.RunSpec`,
+    ``Experiment``, ``bp learn`` in process)::
+
+        with registered(simulators={"line": LineSimulator}, learners={"mine": MyLearner}):
+            result = run(RunSpec(learner="mine", simulator="line", cup=2.8, rollouts=40))
+
+    Yields the registry; the process's plugins are loaded anew before and after.
+    """
+    from . import plugins
+    from .hookspecs import hookimpl
+
+    class _UnderTest:
+        @hookimpl
+        def bp_register_simulators(self, register: Callable[..., None]) -> None:
+            for name, factory in (simulators or {}).items():
+                register(name, factory, description="registered by beerpong_core.testing.registered")
+
+        @hookimpl
+        def bp_register_learners(self, register: Callable[..., None]) -> None:
+            for name, factory in (learners or {}).items():
+                register(name, factory, description="registered by beerpong_core.testing.registered")
+
+        @hookimpl
+        def bp_register_scenarios(self, register: Callable[..., None]) -> None:
+            for name, factory in (scenarios or {}).items():
+                register(name, factory, description="registered by beerpong_core.testing.registered")
+
+    plugins.reset()
+    try:
+        yield plugins.get_registry(extra_plugins=[_UnderTest()])
+    finally:
+        plugins.reset()
 
 
 # ============================================================= CLI test helpers

@@ -6,11 +6,14 @@ third-party plugin's CI runs.  The second half builds broken plugins (a
 scenario whose cup is always 99 m, a learner without ``name``, an ``int``
 hyperparameter defaulting to 2.5, a ``Lazy`` naming nothing, a learner that
 breaks the bounds only once it plans) and checks that the right check fails,
-naming what is wrong.
+naming what is wrong.  The last part runs every check function of the kit on
+its own: it passes a good plugin, and fails one broken plugin per check with
+the message a grouped run gives.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,9 +22,13 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 
+import beerpong_core.testing as kit
 from beerpong_core.learner import BaseLearner
-from beerpong_core.plugins import Lazy, get_registry
-from beerpong_core.testing import (LineSimulator, check_learner, check_scenario, learner_checks,
+from beerpong_core.plugins import Entry, Lazy, get_registry
+from beerpong_core.rollout import Rollout
+from beerpong_core.scenarios import ShiftingScenario
+from beerpong_core.task import Task
+from beerpong_core.testing import (CheckSkipped, LineSimulator, check_learner, check_scenario, learner_checks,
                                    parametrize_with_checks, registry_checks, scenario_checks, simulator_checks)
 
 CHECKS = registry_checks()
@@ -143,8 +150,6 @@ def test_hyperparameters_that_miss_an_init_keyword_fail():
 
 def test_a_lazy_target_that_does_not_exist_fails_resolves(fresh_registry):
     reg = fresh_registry
-    from beerpong_core.plugins import Entry
-
     reg.learners["ghost"] = Entry("learners", "ghost", Lazy("beerpong_learners.fd:NoSuchLearner"), "", "x", "x", "0")
     checks = [c for c in registry_checks(reg, kinds=("learners",)) if c.plugin == "ghost"]
     assert [c.name for c in checks] == ["resolves"]
@@ -191,8 +196,6 @@ def test_an_out_of_bounds_proposal_names_the_parameter_its_value_the_bounds_and_
 
 def outcomes(checks) -> dict[str, str]:
     """check name -> "ok", "skipped: <why>" or "FAIL: <message>", each check run as pytest would run it."""
-    from beerpong_core.testing import CheckSkipped
-
     out = {}
     for c in checks:
         try:
@@ -395,3 +398,282 @@ def test_the_examples_of_docs_plugins_md_pass_the_kit():
         exec(compile(block, "docs/plugins.md", "exec"), scope)
     check_learner(scope["MyLearner"])
     check_scenario(scope["EveryOther"])
+
+
+# ------------------------------------------------------------------ every check alone, as a top-level function
+CHECK_FUNCTIONS = [*kit.LEARNER_CHECKS, *kit.SIMULATOR_CHECKS, *kit.SCENARIO_CHECKS, kit.check_entry_resolves]
+GROUPS = {"learner": learner_checks, "simulator": simulator_checks, "scenario": scenario_checks}
+
+
+def kind_of(check) -> str:
+    return check.__name__.split("_")[1]  # check_learner_ask_tell -> learner
+
+
+def alone(check, plugin) -> str:
+    """Run one check function by itself: "ok", or "FAIL: <message>" (a skip fails the test: it must not skip)."""
+    try:
+        check(plugin)
+    except CheckSkipped as exc:
+        pytest.fail(f"{check.__name__} skipped on its own: {exc}")
+    except AssertionError as exc:
+        return f"FAIL: {exc}"
+    return "ok"
+
+
+def test_every_check_is_a_public_top_level_function_listed_in_all_and_the_docs():
+    found = {name for name, obj in vars(kit).items() if name.startswith("check_") and callable(obj)}
+    groups = {"check_learner", "check_simulator", "check_scenario"}
+    assert found - groups == {f.__name__ for f in CHECK_FUNCTIONS}  # none left out of the ordered tuples
+    assert set(kit.__all__) >= found | {"LEARNER_CHECKS", "SIMULATOR_CHECKS", "SCENARIO_CHECKS"}
+    scope: dict = {}
+    exec("from beerpong_core.testing import *", scope)
+    assert all(f.__name__ in scope for f in CHECK_FUNCTIONS)
+    text = (Path(__file__).resolve().parents[1] / "docs" / "plugins.md").read_text()
+    kit_section = text.split("## The conformance kit", 1)[1].split("\n## ", 1)[0]
+    for f in CHECK_FUNCTIONS:
+        assert len(inspect.getdoc(f) or "") > 40, f"{f.__name__} needs a docstring saying the contract it checks"
+        assert f"``{f.__name__}" in kit.__doc__, f"{f.__name__} is not listed in beerpong_core.testing's docstring"
+        assert f"`{f.__name__}(" in kit_section, f"{f.__name__} is not listed in docs/plugins.md's kit section"
+    # the groups run exactly these, under the name after the kind
+    for kind, group in GROUPS.items():
+        plugin = {"learner": HillClimber, "simulator": LineSimulator, "scenario": ShiftingScenario}[kind]
+        checks = getattr(kit, f"{kind.upper()}_CHECKS")
+        assert [c.name for c in group(plugin)] == [f.__name__.removeprefix(f"check_{kind}_") for f in checks]
+        assert len({tuple(inspect.signature(f).parameters) for f in checks}) == 1  # one signature per kind
+
+
+GOOD = {"learner": HillClimber, "simulator": LineSimulator, "scenario": ShiftingScenario,
+        "entry": Entry("scenarios", "shifting", Lazy("beerpong_core.scenarios:ShiftingScenario"), "", "x", "x", "0")}
+
+
+@pytest.mark.parametrize("check", CHECK_FUNCTIONS, ids=lambda f: f.__name__)
+def test_every_check_function_passes_a_good_plugin_on_its_own(check):
+    assert alone(check, GOOD[kind_of(check)]) == "ok"
+
+
+# one broken plugin per check, each breaking that check's contract
+@dataclass(eq=False, repr=False)
+class Telepathic(HillClimber):
+    name: ClassVar[str] = "telepathic"
+    capabilities: ClassVar[frozenset] = frozenset({"warm_start", "telepathy"})
+
+
+@dataclass(eq=False, repr=False)
+class ShortBatches(HillClimber):
+    """Declares batches of 4 (``n_samples``) and asks 3."""
+
+    name: ClassVar[str] = "short"
+
+    def _propose(self, cup_position):
+        return super()._propose(cup_position)[:-1]
+
+
+@dataclass(eq=False, repr=False)
+class NaNAfterWarmStart(HillClimber):
+    name: ClassVar[str] = "nan-warm"
+
+    def _propose(self, cup_position):
+        batch = super()._propose(cup_position)
+        return np.full_like(batch, np.nan) if self.prior_ else batch
+
+
+@dataclass(eq=False, repr=False)
+class OneCupOnly(HillClimber):
+    """Cannot follow a moving cup: fine at one cup, raises at the next."""
+
+    name: ClassVar[str] = "one-cup"
+
+    def _setup(self):
+        self.cup_ = None
+
+    def _propose(self, cup_position):
+        if self.cup_ is None:
+            self.cup_ = np.array(cup_position)
+        elif not np.array_equal(cup_position, self.cup_):
+            raise ValueError("one-cup cannot follow a moving cup")
+        return super()._propose(cup_position)
+
+
+class ArrayConfig(LineSimulator):
+    name = "array-config"
+
+    def config(self):
+        return {"a": self.a}
+
+
+class DefaultOutside(LineSimulator):
+    name = "default-outside"
+    default_cup = 4.0
+
+
+class StartsOutside(LineSimulator):
+    name = "starts-outside"
+
+    def initial_parameters(self, rng):
+        return rng.uniform(3.5, 4.0, self.n_params)
+
+
+class Noisy(LineSimulator):
+    name = "noisy"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.noise = np.random.default_rng()
+
+    def simulate(self, params, cup_position, *, record_trajectory=False):
+        r = super().simulate(params, cup_position)
+        return Rollout(parameters=r.parameters, cup_position=r.cup_position, reward=self.noise.uniform(0.0, 1.0))
+
+
+class RaisesOnNaN(LineSimulator):
+    name = "raises-on-nan"
+
+    def simulate(self, params, cup_position, *, record_trajectory=False):
+        if not np.all(np.isfinite(params)):
+            raise ValueError("NaN in the parameters")
+        return super().simulate(params, cup_position)
+
+
+class WrongTask(LineSimulator):
+    name = "wrong-task"
+
+    def task(self):
+        return Task(n_params=self.n_params, parameter_names=tuple(f"q{i}" for i in range(self.n_params)),
+                    bounds=self.parameter_bounds(), cup_range=self.cup_range, default_cup=3.0)
+
+
+class UndeclaredOption(FarCup):
+    name = "undeclared"
+    options: ClassVar = {"every": int}
+
+    def cup_distance(self, k):
+        return 2.5
+
+
+class Unseeded(UndeclaredOption):
+    name = "unseeded"
+    options: ClassVar = {}
+
+    def __init__(self, cup, cup_range=(2.0, 3.7), seed=0):
+        self.rng = np.random.default_rng()  # not the seed: each call a new cup
+
+    def cup_distance(self, k):
+        return float(self.rng.uniform(2.0, 3.7))
+
+
+class SetConfig(UndeclaredOption):
+    name = "set-config"
+    options: ClassVar = {}
+
+    def config(self):
+        return {"cups": {2.0, 3.0}}
+
+
+BROKEN = {
+    kit.check_learner_has_name: (Nameless, "learner 'Nameless' fails has_name: Nameless has no 'name' (a class "
+                                           "attribute: the registered name, e.g. name = \"mine\")"),
+    kit.check_learner_hyperparameters: (BadDefault, "learner 'hill' fails hyperparameters: hyperparameter n_samples "
+                                                    "is declared int but defaults to 2.5"),
+    kit.check_learner_get_params: (NoDefaultsWork, "learner 'fragile' fails get_params: NoDefaultsWork() with every "
+                                                   "hyperparameter at its default (as bp learn builds it) raised "
+                                                   "ValueError: fragile needs a GPU"),
+    kit.check_learner_capabilities: (Telepathic, "learner 'telepathic' fails capabilities: unknown capabilities "
+                                                 "['telepathy']; known: "),
+    kit.check_learner_ask_tell: (OneOutOfBounds, "learner 'unclipped' fails ask_tell: ask proposed parameter 3 = 3.5 "
+                                                 "after 8 rollouts, outside [-3, 3]; clip proposals with "
+                                                 "BaseLearner.clip() (np.clip to the bounds setup received)"),
+    kit.check_learner_batch_size: (ShortBatches, "learner 'short' fails batch_size: batch_size is 4 but ask returned "
+                                                 "batches of [3] (bp learn --updates counts on it)"),
+    kit.check_learner_reproducible: (IgnoresSeed, "learner 'fixed' fails reproducible: a different seed gave the same "
+                                                  "first proposals: is the seed passed to setup used?"),
+    kit.check_learner_learned_state: (LeaksState, "learner 'leaky' fails learned_state: learned state must live in "
+                                                  "attributes ending in '_' (set by setup): ['last']"),
+    kit.check_learner_tell_prefix: (RefusesPrefixes, "learner 'wholes' fails tell_prefix: tell may receive a prefix of "
+                                                     "the batch (a run stopped by Ctrl-C tells the rollouts that "
+                                                     "finished): RefusesPrefixes raised ValueError: expected 4 "
+                                                     "rollouts, got 2 (told 2 of the 4 rollouts it asked for)"),
+    kit.check_learner_warm_start: (NaNAfterWarmStart, "learner 'nan-warm' fails warm_start: after warm_start() with "
+                                                      "rollouts at other cups, ask() must propose finite parameters"),
+    kit.check_learner_learning_loop: (OneCupOnly, "learner 'one-cup' fails learning_loop: ValueError: one-cup cannot "
+                                                  "follow a moving cup"),
+    kit.check_simulator_members: (NoConfig(), "simulator 'noconfig' fails members: config is None, not a method: "
+                                              "Simulator needs the method config(), the JSON-serialisable "
+                                              "configuration that determines the physics. (see "
+                                              "beerpong_core.protocols.Simulator)"),
+    kit.check_simulator_config: (ArrayConfig, "simulator 'array-config' fails config: config() is not "
+                                              "JSON-serialisable: Object of type ndarray is not JSON serializable"),
+    kit.check_simulator_cups: (DefaultOutside, "simulator 'default-outside' fails cups: default_cup 4.0 lies outside "
+                                               "cup_range (2.0, 3.7)"),
+    kit.check_simulator_bounds: (StartsOutside, "simulator 'starts-outside' fails bounds: initial_parameters lie "
+                                                "outside parameter_bounds; a learner clipping them would not start "
+                                                "there"),
+    kit.check_simulator_simulate: (Noisy, "simulator 'noisy' fails simulate: simulate is not deterministic: equal "
+                                          "inputs gave different rollouts"),
+    kit.check_simulator_bad_parameters: (RaisesOnNaN, "simulator 'raises-on-nan' fails bad_parameters: simulate raised "
+                                                      "ValueError for bad parameters; return status "
+                                                      "invalid_parameters"),
+    kit.check_simulator_task: (WrongTask, "simulator 'wrong-task' fails task: task()'s cup_range / default_cup differ "
+                                          "from the simulator's"),
+    kit.check_scenario_members: (NoKeywords, "scenario 'rigid' fails members: the factory must accept cup=, "
+                                             "cup_range= and seed= keywords: "),
+    kit.check_scenario_options: (UndeclaredOption, "scenario 'undeclared' fails options: declared options ['every'] "
+                                                   "are not keyword arguments of the factory"),
+    kit.check_scenario_pure: (Unseeded, "scenario 'unseeded' fails pure: cup_distance(k) must be a pure function of k "
+                                        "(asked in another order, it gave other cups)"),
+    kit.check_scenario_in_range: (FarCup, "scenario 'far' fails in_range: cup_distance(0) = 99.0 m lies outside the "
+                                          "simulator's cup range [2.0, 3.7] m"),
+    kit.check_scenario_config: (SetConfig, "scenario 'set-config' fails config: config() is not JSON-serialisable: "
+                                           "Object of type set is not JSON serializable"),
+    kit.check_entry_resolves: (Entry("learners", "ghost", Lazy("beerpong_learners.fd:NoSuchLearner"), "", "x", "x",
+                                     "0"),
+                               "learner 'ghost' fails resolves: its registered factory "
+                               "Lazy('beerpong_learners.fd:NoSuchLearner') does not import: PluginError: "
+                               "Lazy('beerpong_learners.fd:NoSuchLearner'): module 'beerpong_learners.fd' has no "
+                               "'NoSuchLearner'"),
+}
+
+
+def test_every_check_function_has_a_broken_plugin():
+    assert set(BROKEN) == set(CHECK_FUNCTIONS)
+
+
+@pytest.mark.parametrize("check", CHECK_FUNCTIONS, ids=lambda f: f.__name__)
+def test_every_check_function_fails_a_plugin_breaking_its_contract_on_its_own_with_the_kit_s_message(check):
+    plugin, message = BROKEN[check]
+    got = alone(check, plugin)
+    assert got.startswith(f"FAIL: {message}"), got
+    kind = kind_of(check)
+    if kind in GROUPS:  # the same message as in a grouped run (bp plugins --check, parametrize_with_checks)
+        assert got == f"FAIL: {failing(GROUPS[kind](plugin), check.__name__.removeprefix(f'check_{kind}_'))}"
+
+
+def test_a_check_run_alone_whose_prerequisite_fails_is_skipped_saying_which():
+    with pytest.raises(CheckSkipped) as info:
+        kit.check_learner_batch_size(BreaksWhenPlanning)
+    assert str(info.value) == "learner 'late' skips batch_size: skipped: depends on ask_tell, which failed"
+    with pytest.raises(CheckSkipped, match="simulator 'noconfig' skips config: skipped: depends on members"):
+        kit.check_simulator_config(NoConfig())
+
+
+@dataclass(eq=False, repr=False)
+class CountsSetups(HillClimber):
+    """Counts the learners the checks set up (each learner a run of its own)."""
+
+    name: ClassVar[str] = "counted"
+    setups: ClassVar[list] = []
+
+    def _setup(self):
+        CountsSetups.setups.append(self.n_params_)
+
+
+def test_a_group_runs_the_40_rollout_run_once_for_all_its_checks():
+    CountsSetups.setups.clear()
+    for check in learner_checks(CountsSetups):
+        check()
+    grouped = len(CountsSetups.setups)
+    CountsSetups.setups.clear()
+    for check in kit.LEARNER_CHECKS:
+        check(CountsSetups)
+    # grouped: the 40-rollout run, 2 for reproducible, the prefix, warm_start, learning_loop; alone, every check
+    # that builds on the run or the prefix makes them again
+    assert (grouped, len(CountsSetups.setups)) == (6, 13)
