@@ -9,11 +9,12 @@ An episodic black-box task, as fancy_gym's BeerPong is: one step per episode.
 - **terminated** after the one step; ``info`` holds the rollout's fields
   (``Rollout.to_dict`` without the trajectory), its ``success`` and ``d2``.
 
-The cup comes from a scenario: by default the paper's shifting cup with a new
+The cup comes from a scenario, built as a :class:`~beerpong_core.spec.RunSpec`
+names it (``self.run_spec``): by default the paper's shifting cup with a new
 distance ~ U[2, 3.7] every episode (``scenario="shifting"``,
-``scenario_settings={"every": 1}``), seeded by ``reset(seed=...)``; a fixed
-``cup=`` gives the static scenario.  Other scenarios get ``cup=None`` unless
-``cup=`` is given (a scenario draws its own first cup).  For learners that
+``scenario_settings={"every": 1, "draw_first": True}``), seeded by
+``reset(seed=...)``; a fixed ``cup=`` gives the static scenario.  Another
+scenario starts from ``cup=``, else from the simulator's default cup.  For learners that
 want actions in [-1, 1], wrap it: ``gymnasium.wrappers.RescaleAction(env,
 -1.0, 1.0)``.  Registered as ``beerpong/BeerPong-v0``
 when this module is imported::
@@ -50,29 +51,26 @@ class BeerpongEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
     def __init__(self, simulator: str = "drake", scenario: str | None = None, cup: float | None = None,
-                 scenario_settings: Mapping[str, Any] | None = None, simulator_options: Mapping[str, Any] | None = None,
-                 render_mode: str | None = None) -> None:
-        from .experiment import _check_settings, scenario_options_of
-        from .plugins import call_factory, get_registry
+                 scenario_settings: Mapping[str, Any] | None = None,
+                 simulator_settings: Mapping[str, Any] | None = None, render_mode: str | None = None) -> None:
+        from .experiment import build_simulator, typed_settings
+        from .spec import RunSpec
         from .task import task_of
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not supported; use one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
-        registry = get_registry()
-        self.simulator = call_factory(registry.get("simulators", simulator), simulator_options,
-                                      given_as="simulator_options")
-        self.task = task_of(self.simulator)
         if scenario is None:
-            scenario, default_settings = ("static", {}) if cup is not None else ("shifting", {"every": 1})
+            scenario, default_settings = ("static", {}) if cup is not None else ("shifting", {"every": 1, "draw_first": True})
         else:
             default_settings = {}
-        self._scenario_entry = registry.get("scenarios", scenario)
-        settings = {**default_settings, **dict(scenario_settings or {})}
-        declared = scenario_options_of(self._scenario_entry.factory)
-        self._scenario_settings = _check_settings(settings, declared, f"scenario {scenario!r}", "option",
-                                                  "scenario_settings")
-        self._cup = cup
+        # the episodes' parts as a run spec has them (its learner is not used: the agent is the learner)
+        spec = RunSpec(simulator=simulator, simulator_settings=dict(simulator_settings or {}), scenario=scenario,
+                       scenario_settings={**default_settings, **dict(scenario_settings or {})}, cup=cup)
+        self.run_spec = spec.replace(simulator_settings=typed_settings("simulators", simulator, spec.simulator_settings),
+                                 scenario_settings=typed_settings("scenarios", scenario, spec.scenario_settings))
+        self.simulator = build_simulator(simulator, self.run_spec.simulator_settings)
+        self.task = task_of(self.simulator)
         self.scenario_name = scenario
         low, high = (np.asarray(b, dtype=np.float64) for b in self.simulator.parameter_bounds())  # (P,) each
         self.action_space = spaces.Box(low=low, high=high, dtype=np.float64)
@@ -84,12 +82,10 @@ class BeerpongEnv(gym.Env):
         self.last_rollout_ = None
 
     def _make_scenario(self, seed: int):
-        # without cup= a scenario draws its own cups, the first one included (the static one keeps the default)
-        cup = self._cup if self._cup is not None else (self.task.default_cup if self.scenario_name == "static" else None)
-        from .plugins import call_factory
+        from .experiment import build_scenario
 
-        return call_factory(self._scenario_entry, self._scenario_settings, given_as="scenario_settings", cup=cup,
-                            cup_range=self.task.cup_range, seed=int(seed))
+        cup = self.task.default_cup if self.run_spec.cup is None else self.run_spec.cup
+        return build_scenario(self.run_spec.scenario, self.run_spec.scenario_settings, cup, self.task.cup_range, seed)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)

@@ -8,7 +8,7 @@ ordinary exceptions.
 
 from __future__ import annotations
 
-__all__ = ["BeerpongError", "StoreError", "PluginError", "ConfigError"]
+__all__ = ["BeerpongError", "StoreError", "PluginError", "ConfigError", "BeerpongWarning"]
 
 
 class BeerpongError(Exception):
@@ -30,3 +30,8 @@ class PluginError(BeerpongError):
 
 class ConfigError(BeerpongError, ValueError):
     """A bad option, hyperparameter or parameter vector."""
+
+
+class BeerpongWarning(UserWarning):
+    """Something a user should know that is no error (a plugin skipped, a worker process replaced): ``bp`` prints
+    it as one ``warning: ...`` line."""

@@ -22,10 +22,27 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from .errors import BeerpongError, ConfigError
+from .errors import BeerpongError, BeerpongWarning, ConfigError
 from .rollout import Rollout
 
-__all__ = ["SimulatorSpec", "Executor", "SerialExecutor", "DaskExecutor", "ExecutorError", "make_executor"]
+__all__ = ["SimulatorSpec", "Executor", "SerialExecutor", "DaskExecutor", "ExecutorError", "WorkerLostWarning",
+           "make_executor", "usable_workers"]
+
+
+def usable_workers(n: int) -> tuple[int, str | None]:
+    """``(workers, warning)``: ``n`` local worker processes, at most the machine's cores (with a warning saying so;
+    None when ``n`` fits): more processes than cores only slow every one of them."""
+    import os
+
+    cores = os.cpu_count() or 1
+    if n <= cores:
+        return n, None
+    return cores, (f"--workers {n} on a machine with {cores} cores: using {cores} "
+                   "(more processes than cores only slow every one of them)")
+
+
+class WorkerLostWarning(BeerpongWarning):
+    """A worker process died and dask replaced it; its rollouts were thrown again (nothing is lost)."""
 
 
 class ExecutorError(BeerpongError):
@@ -48,10 +65,11 @@ class SimulatorSpec:
         """The simulator a stored run was recorded with: its metadata's ``simulator`` and ``simulator_config``."""
         return cls(str(metadata.get("simulator", "drake")), dict(metadata.get("simulator_config") or {}))
 
-    def build(self):
-        from .plugins import call_factory, get_registry
+    def build(self, cached: bool = False):
+        """The simulator (:func:`beerpong_core.experiment.build_simulator`); ``cached``: this process's, built once."""
+        from .experiment import build_simulator
 
-        return call_factory(get_registry().get("simulators", self.name), self.options, given_as="simulator option")
+        return build_simulator(self.name, self.options, cached=cached)
 
 
 class Executor(Protocol):
@@ -106,17 +124,9 @@ def chunk_bounds(n: int, n_workers: int, fraction: float = GUIDED_FRACTION) -> l
         start += size
     return bounds
 
-_WORKER_SIMULATORS: dict[str, Any] = {}
-
-
 def _worker_simulator(spec: SimulatorSpec) -> Any:
     """This worker process's simulator for ``spec``, built once and reused (Drake systems cannot be pickled)."""
-    import json
-
-    key = json.dumps([spec.name, spec.options], sort_keys=True, default=str)
-    if key not in _WORKER_SIMULATORS:
-        _WORKER_SIMULATORS[key] = spec.build()
-    return _WORKER_SIMULATORS[key]
+    return spec.build(cached=True)
 
 
 def _simulate_chunk(spec: SimulatorSpec, params: np.ndarray, cups: np.ndarray, record: bool) -> list[Rollout]:
@@ -200,6 +210,9 @@ def dask_client(n_workers: int, scheduler: str | None = None):
     if scheduler:
         try:
             return Client(scheduler, timeout="10s"), None
+        except ValueError as exc:  # not an address dask can parse
+            raise ConfigError(f"--scheduler {scheduler!r} is not a dask scheduler address ({exc})",
+                              "give the address `dask scheduler` prints, e.g. --scheduler tcp://HOST:8786") from None
         except (OSError, TimeoutError) as exc:
             raise ConfigError(f"cannot reach the dask scheduler at {scheduler}: {exc}",
                               "start one with `dask scheduler` and workers with `dask worker ADDRESS`, "
@@ -242,6 +255,7 @@ class DaskExecutor:
         self._client, self._cluster = dask_client(self.n_workers, scheduler)
         self._client.run(_build_on_worker, spec)  # every worker builds its simulator now, not in the first batch
         self._previous_batch: list = []
+        self._known_workers = set(self._client.scheduler_info().get("workers", {}))
 
     def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False,
             stop: Callable[[], bool] | None = None) -> list[Rollout]:
@@ -281,7 +295,20 @@ class DaskExecutor:
             for fut in futures:
                 if not fut.done():
                     fut.cancel()
+        self._say_if_a_worker_died()
         return out
+
+    def _say_if_a_worker_died(self) -> None:
+        """A :class:`WorkerLostWarning` when a worker the run had is gone (dask replaced it and ran its tasks again)."""
+        now = set(self._client.scheduler_info().get("workers", {}))  # the client's view, no round trip
+        lost = self._known_workers - now
+        self._known_workers = now
+        if lost and now:
+            import warnings
+
+            warnings.warn(f"{len(lost)} dask worker process{'es' if len(lost) > 1 else ''} died during the run "
+                          "(killed, or out of memory); dask started another and ran its rollouts again: every "
+                          "rollout is kept, the same as without the loss", WorkerLostWarning, stacklevel=2)
 
     def _workers(self) -> int:
         """Workers now (an existing cluster may have more or fewer than asked for)."""

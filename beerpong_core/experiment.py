@@ -1,23 +1,30 @@
-"""One experiment assembly: simulator x learner x scenario x store, used by ``bp learn``, the benchmarks and Python.
+"""A run assembled from its :class:`~beerpong_core.spec.RunSpec`: simulator x learner x scenario x store.
 
 ::
 
-    from beerpong_core.experiment import Experiment
+    from beerpong_core.experiment import Experiment, run
+    from beerpong_core.spec import RunSpec
 
-    exp = Experiment(learner="osp", cup=3.0, seed=1)
-    result = exp.run(n_rollouts=40, out="bp-runs/osp.h5")
+    result = run(RunSpec(learner="osp", cup=3.0, seed=1, rollouts=40), out="bp-runs/osp.h5")
     print(result.first_success, result.best_reward, result.best_params)
 
-:class:`Experiment` holds the configuration (names of registered plugins, or
-ready objects, and their settings); :meth:`Experiment.build` assembles it
-once, and :meth:`Experiment.run` runs the learning loop
-(:func:`beerpong_core.learning.run_learning`), every rollout stored as it
-finishes when ``out`` is given.  What is decided here, once for every caller:
+    exp = Experiment(RunSpec(learner="power", cup=2.8)).build()   # or drive ask/tell yourself
+    exp.simulator_, exp.learner_, exp.scenario_
 
+:func:`run` runs a spec: every entry point (``bp learn``, ``bp rerun``,
+``bp bench``'s trials, the README's Python API) goes through it, and through
+:class:`Experiment`, which builds the parts once.  What is decided here, once
+for every caller:
+
+* **Plugins.**  Simulators, learners and scenarios are built from the
+  registry here only (:func:`build_simulator`, :func:`build_scenario`),
+  through :func:`beerpong_core.plugins.call_factory`.
 * **Settings.**  ``learner_settings`` are checked against the learner's
-  declared ``hyperparameters`` and ``scenario_settings`` against the
-  scenario's ``options`` (unknown names are refused, with the closest known
-  one); every scenario factory also gets ``cup``, ``cup_range`` and ``seed``.
+  declared ``hyperparameters``, ``scenario_settings`` against the scenario's
+  ``options`` and ``simulator_settings`` against the simulator's ``options``
+  when its factory declares them (unknown names are refused, with the
+  closest known one); settings given as text are typed.  The spec a run
+  stores (:attr:`Experiment.spec_`) holds the typed values.
 * **Seeding.**  ``seed`` draws the simulator's initial parameters, seeds the
   learner and the scenario.
 * **The task.**  The learner's ``setup`` gets the simulator's
@@ -26,7 +33,8 @@ finishes when ``out`` is given.  What is decided here, once for every caller:
   simulator configuration (its config hash) and policy length; other
   configurations are refused unless ``allow_mixed_sim``.  A learner that does
   not declare the ``"warm_start"`` capability is refused warm-start data (it
-  would ignore it).
+  would ignore it).  The learner is told the stores' paths (``sources=``)
+  when its ``warm_start`` takes them.
 * **Model files.**  ``model`` needs the ``"model_file"`` capability (``load_model``).
 * **Execution.**  ``workers`` > 1 evaluates batches in worker processes
   (:mod:`beerpong_core.executors`); results are identical to a serial run.
@@ -35,20 +43,24 @@ finishes when ``out`` is given.  What is decided here, once for every caller:
 from __future__ import annotations
 
 import inspect
+import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from .errors import ConfigError
-from .learning import LearnResult, parse_settings, run_learning, type_name
+from .learning import LearnResult, run_learning
 from .rollout import Rollout
+from .settings import check_settings
+from .spec import RunSpec
 from .task import Task, task_of
 
-__all__ = ["Experiment", "ExperimentResult", "load_warm_start", "setup_learner", "capabilities_of",
-           "batch_size_of", "scenario_options_of"]
+__all__ = ["Experiment", "ExperimentResult", "run", "build_simulator", "build_scenario", "typed_settings",
+           "load_warm_start", "setup_learner", "capabilities_of", "batch_size_of", "scenario_options_of",
+           "simulator_options_of", "option_defaults"]
 
 
 def capabilities_of(learner: Any) -> frozenset[str]:
@@ -68,10 +80,88 @@ def scenario_options_of(factory: Any) -> dict[str, Any]:
     return dict(getattr(resolve(factory), "options", {}) or {})
 
 
-def fit_cache_file(store: str | os.PathLike) -> Path:
-    """Where the fitted models of a warm-start store are shipped: ``NAME.gp-fits.json`` beside ``NAME.h5``."""
-    p = Path(store)
-    return p.with_name(p.stem + ".gp-fits.json")
+def simulator_options_of(factory: Any) -> dict[str, Any] | None:
+    """``name -> type`` of the settings a simulator factory declares (``options``), or None when it declares none
+    (its settings then reach the factory unchecked)."""
+    from .plugins import resolve
+
+    options = getattr(resolve(factory), "options", None)
+    return None if options is None else dict(options)
+
+
+def option_defaults(factory: Any, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The defaults of a scenario's or simulator's ``options``: the factory's keyword defaults, or what its
+    ``defaults`` mapping says (only the options given are passed to the factory)."""
+    from .plugins import resolve
+
+    obj = resolve(factory)
+    try:
+        params = inspect.signature(obj).parameters
+    except (TypeError, ValueError):
+        params = {}
+    out = {k: params[k].default for k in options if k in params and params[k].default is not inspect.Parameter.empty}
+    out.update({k: v for k, v in dict(getattr(obj, "defaults", {}) or {}).items() if k in options})
+    return out
+
+
+#: Per kind of plugin: (what its settings are called, the command-line option that gives them).
+_SETTING_WORDS = {"learners": ("hyperparameter", "--set"), "simulators": ("setting", "--sim-set"),
+                  "scenarios": ("option", "--scenario-set")}
+
+
+def typed_settings(kind: str, name: str, settings: Mapping[str, Any] | Sequence[str]) -> dict[str, Any]:
+    """``settings`` of the registered ``kind`` (``"learners"``, ``"simulators"``, ``"scenarios"``) ``name``,
+    checked against what it declares and typed (text such as ``"1.5"`` or ``["kappa=1.5"]`` becomes 1.5).
+
+    A learner declares ``hyperparameters``, a scenario ``options``; a simulator whose factory declares no
+    ``options`` gets its settings unchecked.  Every setting of a run is read here.
+    """
+    from .plugins import get_registry, resolve
+
+    factory = get_registry().get(kind, name).factory
+    if kind == "learners":
+        declared: dict[str, Any] | None = dict(getattr(resolve(factory), "hyperparameters", {}) or {})
+    elif kind == "simulators":
+        declared = simulator_options_of(factory)
+    else:
+        declared = scenario_options_of(factory)
+    if declared is None:
+        return dict(settings) if isinstance(settings, Mapping) else RunSpec(simulator_settings=settings).simulator_settings
+    what, option = _SETTING_WORDS[kind]
+    return check_settings(settings, declared, f"{kind[:-1]} {name!r}", what=what, option=option)
+
+
+_SIMULATORS: dict[str, Any] = {}  # this process's simulators, by name and settings (build_simulator(cached=True))
+
+
+def build_simulator(name: str, settings: Mapping[str, Any] | None = None, *, cached: bool = False) -> Any:
+    """The registered simulator ``name`` with ``settings`` (:func:`typed_settings`).
+
+    ``cached``: this process's simulator of the same name and settings, built once (a worker's: a Drake
+    simulator costs about a second to build and cannot be pickled).  Every simulator beerpong builds from the
+    registry is built here.
+    """
+    from .plugins import call_factory, get_registry
+
+    settings = typed_settings("simulators", name, settings or {})
+    entry = get_registry().get("simulators", name)
+    if not cached:
+        return call_factory(entry, settings, given_as="--sim-set")
+    key = json.dumps([name, settings], sort_keys=True, default=repr)
+    if key not in _SIMULATORS:
+        _SIMULATORS[key] = call_factory(entry, settings, given_as="--sim-set")
+    return _SIMULATORS[key]
+
+
+def build_scenario(name: str, settings: Mapping[str, Any], cup: float, cup_range: tuple[float, float],
+                   seed: int) -> Any:
+    """The registered scenario ``name`` with ``settings`` (:func:`typed_settings`), starting from ``cup``
+    within ``cup_range``, seeded."""
+    from .plugins import call_factory, get_registry
+
+    options = typed_settings("scenarios", name, settings)
+    return call_factory(get_registry().get("scenarios", name), options, given_as="--scenario-set", cup=cup,
+                        cup_range=tuple(cup_range), seed=int(seed))
 
 
 def setup_learner(learner: Any, simulator: Any, seed: int, initial: np.ndarray | None = None,
@@ -151,51 +241,30 @@ class ExperimentResult(LearnResult):
         return None if self.best is None else self.best.parameters.copy()
 
 
-@dataclass
 class Experiment:
-    """A learning experiment's configuration (see the module docstring).
+    """A run's parts, built from its :class:`~beerpong_core.spec.RunSpec` (see the module docstring).
 
-    ``learner``, ``simulator`` and ``scenario`` are registered names (``bp
-    plugins`` lists them) or ready objects: a learner instance not yet set
-    up, a simulator object, a scenario object.  Settings apply to names only.
+    ``Experiment(spec)``, or ``Experiment(**fields)`` for ``Experiment(RunSpec(**fields))``;
+    ``reuse_simulator``: this process's simulator of the same name and settings, built once
+    (:func:`build_simulator`), as a bench's worker runs trial after trial.
+    :meth:`build` sets ``simulator_``, ``learner_`` (set up, warm-started),
+    ``scenario_``, ``task_``, ``cup_distance_``, ``prior_`` (the warm-start
+    rollouts), ``simulator_hash_`` and ``spec_`` (the spec with its settings
+    typed: what the store records); :meth:`run` runs it once.
     """
 
-    learner: Any = "osp"
-    simulator: Any = "drake"
-    scenario: Any = "static"
-    cup: float | None = None  # m; default: the simulator's default cup
-    seed: int = 0
-    learner_settings: Mapping[str, Any] = field(default_factory=dict)
-    scenario_settings: Mapping[str, Any] = field(default_factory=dict)
-    simulator_options: Mapping[str, Any] = field(default_factory=dict)
-    warm_start: Sequence[str] = ()
-    allow_mixed_sim: bool = False
-    model: str | None = None  # a model file for a learner with the "model_file" capability
-    workers: int = 1
-    record_trajectory: bool = False
-
-    def __post_init__(self) -> None:
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"the seed must be a non-negative integer, got {self.seed!r}", "use --seed 0, 1, 2, ...")
-        if isinstance(self.workers, bool) or not isinstance(self.workers, (int, np.integer)) or self.workers < 1:
-            raise ConfigError(f"workers must be >= 1, got {self.workers!r}", "use --workers 1 (serial) or more")
-        if isinstance(self.warm_start, (str, os.PathLike)):
-            self.warm_start = (self.warm_start,)
-        self.warm_start = tuple(str(p) for p in self.warm_start)
+    def __init__(self, spec: RunSpec | None = None, /, *, reuse_simulator: bool = False, **fields: Any) -> None:
+        if spec is not None and fields:
+            raise ConfigError("Experiment takes a RunSpec or its fields, not both", "use Experiment(spec.replace(...))")
+        if spec is not None and not isinstance(spec, RunSpec):
+            raise ConfigError(f"Experiment takes a RunSpec, got {type(spec).__name__}", "use Experiment(RunSpec(...))")
+        self.spec = spec if spec is not None else RunSpec(**fields)
+        self.reuse_simulator = reuse_simulator  # this process's simulator of the same settings (a bench worker's)
         self._built = False
+        self._ran = False
 
-    # ------------------------------------------------------------------ names
-    @property
-    def learner_name(self) -> str:
-        return self.learner if isinstance(self.learner, str) else str(getattr(self.learner, "name", type(self.learner).__name__))
-
-    @property
-    def simulator_name(self) -> str:
-        return self.simulator if isinstance(self.simulator, str) else str(getattr(self.simulator, "name", "custom"))
-
-    @property
-    def scenario_name(self) -> str:
-        return self.scenario if isinstance(self.scenario, str) else str(getattr(self.scenario, "name", "custom"))
+    def __repr__(self) -> str:
+        return f"Experiment({self.spec!r})"
 
     @staticmethod
     def learner_class(name: str) -> type:
@@ -206,142 +275,105 @@ class Experiment:
 
     # ------------------------------------------------------------------ build
     def build(self) -> "Experiment":
-        """Assemble simulator, learner (set up), scenario, warm start and model; idempotent.  Returns self.
-
-        Sets ``simulator_``, ``learner_``, ``scenario_``, ``task_``,
-        ``cup_distance_``, ``prior_`` (the warm-start rollouts) and
-        ``simulator_hash_``.
-        """
+        """Assemble simulator, learner (set up), scenario, warm start and model; idempotent.  Returns self."""
         if self._built:
             return self
         from .plugins import call_factory, get_registry
         from .store import config_hash
 
-        reg = get_registry()
+        spec = self.spec
         # the learner first: its settings are the likeliest user mistake, and it is the cheapest to build
-        if isinstance(self.learner, str):
-            cls = self.learner_class(self.learner)
-            hyper = _check_settings(self.learner_settings, dict(getattr(cls, "hyperparameters", {}) or {}),
-                                    f"learner {self.learner!r}", "hyperparameter", "--set")
-            learner = call_factory(reg.get("learners", self.learner), hyper, given_as="--set")
-        else:
-            if self.learner_settings:
-                raise ConfigError("learner_settings apply to a learner given by name", "construct the learner with them")
-            learner = self.learner
-        if self.warm_start and "warm_start" not in capabilities_of(learner):
-            raise ConfigError(f"learner {self.learner_name!r} does not use stored rollouts (it does not declare the "
+        hyper = typed_settings("learners", spec.learner, spec.learner_settings)
+        learner = call_factory(get_registry().get("learners", spec.learner), hyper, given_as="--set")
+        if spec.warm_start and "warm_start" not in capabilities_of(learner):
+            raise ConfigError(f"learner {spec.learner!r} does not use stored rollouts (it does not declare the "
                               "'warm_start' capability), so --warm-start would do nothing",
                               "drop --warm-start, or use a learner that warm-starts (bp plugins --details lists them)")
-        if self.model is not None and ("model_file" not in capabilities_of(learner)
+        if spec.model is not None and ("model_file" not in capabilities_of(learner)
                                        or not callable(getattr(learner, "load_model", None))):
-            raise ConfigError(f"learner {self.learner_name!r} takes no model file (it does not declare the "
+            raise ConfigError(f"learner {spec.learner!r} takes no model file (it does not declare the "
                               "'model_file' capability)", "drop --model, or use a learner that loads one (osp)")
-        if isinstance(self.simulator, str):
-            entry = reg.get("simulators", self.simulator)
-            sim = call_factory(entry, self.simulator_options, given_as="simulator option")
-        else:
-            if self.simulator_options:
-                raise ConfigError("simulator_options apply to a simulator given by name", "construct it with them")
-            sim = self.simulator
-        if self.workers > 1 and not isinstance(self.simulator, str):
-            raise ConfigError("workers > 1 needs the simulator by its registered name (each worker builds its own)",
-                              "pass simulator='drake' (and simulator_options), or workers=1")
-        cup = sim.default_cup if self.cup is None else float(self.cup)
+        sim_settings = typed_settings("simulators", spec.simulator, spec.simulator_settings)
+        sim = build_simulator(spec.simulator, sim_settings, cached=self.reuse_simulator)
+        cup = sim.default_cup if spec.cup is None else float(spec.cup)
         sim.cup_position(cup)  # validates the range
-        if isinstance(self.scenario, str):
-            factory = reg.get("scenarios", self.scenario).factory
-            options = _check_settings(self.scenario_settings, scenario_options_of(factory),
-                                      f"scenario {self.scenario!r}", "option", "--scenario-set")
-            scenario = call_factory(reg.get("scenarios", self.scenario), options, given_as="--scenario-set", cup=cup,
-                                    cup_range=tuple(sim.cup_range), seed=int(self.seed))
-        else:
-            if self.scenario_settings:
-                raise ConfigError("scenario_settings apply to a scenario given by name", "construct it with them")
-            scenario = self.scenario
-        task = setup_learner(learner, sim, int(self.seed))
+        scenario_options = typed_settings("scenarios", spec.scenario, spec.scenario_settings)
+        scenario = build_scenario(spec.scenario, scenario_options, cup, tuple(sim.cup_range), spec.seed)
+        task = setup_learner(learner, sim, spec.seed)
         sim_hash = config_hash(sim.config())
         prior: list[Rollout] = []
-        if self.warm_start:
-            prior = load_warm_start(self.warm_start, sim_hash, self.allow_mixed_sim, sim.n_params)
-            cache = getattr(learner, "fit_cache_", None)
-            if cache is not None:  # fitted models shipped beside the data (docs/learners.md, "Warm start")
-                for path in self.warm_start:
-                    cache.add_source(fit_cache_file(path))
-            learner.warm_start(prior)
-        if self.model is not None:
-            learner.load_model(self.model)
+        if spec.warm_start:
+            prior = load_warm_start(spec.warm_start, sim_hash, spec.allow_mixed_sim, sim.n_params)
+            _tell_warm_start(learner, prior, spec.warm_start)
+        if spec.model is not None:
+            learner.load_model(spec.model)
         self.simulator_, self.learner_, self.scenario_, self.task_ = sim, learner, scenario, task
         self.cup_distance_, self.prior_, self.simulator_hash_ = cup, prior, sim_hash
+        self.spec_ = spec.replace(learner_settings=hyper, simulator_settings=sim_settings,
+                                  scenario_settings=scenario_options, **dict([spec.budget]))
         self._built = True
         return self
 
-    def total_rollouts(self, n_rollouts: int | None = None, n_updates: int | None = None) -> int:
-        """How many rollouts a run of this length throws (for progress bars)."""
+    def total_rollouts(self) -> int:
+        """How many rollouts the run throws (for progress bars)."""
         self.build()
-        if n_rollouts is not None:
-            return int(n_rollouts)
-        return int(n_updates or 0) * batch_size_of(self.learner_)
+        what, n = self.spec.budget
+        return n if what == "rollouts" else n * batch_size_of(self.learner_)
 
     def metadata(self) -> dict[str, Any]:
-        """What the store records with the run (besides the rollouts)."""
+        """What the store records with the run (besides the rollouts), the resolved spec included."""
         self.build()
-        return dict(learner=self.learner_name, learner_params=self.learner_.get_params(),
-                    scenario=self.scenario_name, scenario_config=dict(self.scenario_.config()),
-                    simulator=self.simulator_name, simulator_config=dict(self.simulator_.config()),
-                    seed=int(self.seed), n_params=int(self.simulator_.n_params),
-                    extra={"warm_start": list(self.warm_start), "model": self.model,
-                           "workers": int(self.workers), "cup": self.cup_distance_,
+        return dict(learner=self.spec.learner, learner_params=self.learner_.get_params(),
+                    scenario=self.spec.scenario, scenario_config=dict(self.scenario_.config()),
+                    simulator=self.spec.simulator, simulator_config=dict(self.simulator_.config()),
+                    seed=self.spec.seed, n_params=int(self.simulator_.n_params), spec=self.spec_.to_dict(),
+                    extra={"warm_start": list(self.spec.warm_start), "model": self.spec.model,
+                           "workers": self.spec.workers, "cup": self.cup_distance_,
                            "parameter_names": list(self.task_.parameter_names or ())})
 
     # -------------------------------------------------------------------- run
-    def run(self, n_rollouts: int | None = None, n_updates: int | None = None, *, out: str | os.PathLike | None = None,
+    def run(self, *, out: str | os.PathLike | None = None, writer: Any = None,
             on_rollout: Callable[[int, Rollout], None] | None = None,
             until: Callable[[LearnResult], bool] | None = None,
-            on_open: Callable[[Any], None] | None = None) -> ExperimentResult:
-        """Run the learning loop for ``n_rollouts`` rollouts or ``n_updates`` updates (default 100 rollouts).
+            on_open: Callable[[Any], None] | None = None) -> "ExperimentResult":
+        """Run the learning loop for the spec's budget, once.
 
         With ``out``, every rollout is appended to a new run in that HDF5 store
         the moment its batch returns (``on_open(writer)`` is called once the
-        run exists).  ``on_rollout(k, rollout)`` sees every rollout,
-        ``until(result)`` can end the run early.  Run once per Experiment: the
-        learner carries its state.
+        run exists); ``writer`` is any object with the store writer's
+        ``append_many`` instead (a bench's worker keeps the rows this way).
+        ``on_rollout(k, rollout)`` sees every rollout, ``until(result)`` can
+        end the run early.
         """
-        if n_rollouts is None and n_updates is None:
-            n_rollouts = 100
-        if n_rollouts is not None and n_updates is not None:
-            raise ConfigError("both a number of rollouts and of updates given", "use one of them")
-        for name, value in (("rollouts", n_rollouts), ("updates", n_updates)):
-            if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
-                raise ConfigError(f"the number of {name} must be an integer >= 1, got {value!r}",
-                                  f"use --{name} N with N >= 1")
+        if out is not None and writer is not None:
+            raise ConfigError("both out and writer given", "give one of them")
         self.build()
-        if getattr(self, "_ran", False):
+        if self._ran:
             raise ConfigError("this Experiment has run already (its learner carries the learned state)",
                               "make a new Experiment for another run")
         self._ran = True
         from .executors import SimulatorSpec, make_executor
 
-        spec = SimulatorSpec(self.simulator_name, dict(self.simulator_options)) if self.workers > 1 else None
-        executor = make_executor(spec, self.simulator_, int(self.workers))
+        spec = self.spec_
+        workers_spec = SimulatorSpec(spec.simulator, dict(spec.simulator_settings)) if spec.workers > 1 else None
+        executor = make_executor(workers_spec, self.simulator_, spec.workers)
         result = ExperimentResult(learner=self.learner_)
+        budget = {"n_rollouts": spec.rollouts, "n_updates": spec.updates}
+        loop = dict(executor=executor, on_rollout=on_rollout, record_trajectory=spec.record_trajectory, until=until)
         try:
             if out is None:
-                learned = run_learning(self.simulator_, self.learner_, self.scenario_, n_rollouts=n_rollouts,
-                                       n_updates=n_updates, executor=executor, on_rollout=on_rollout,
-                                       record_trajectory=self.record_trajectory, until=until)
+                learned = run_learning(self.simulator_, self.learner_, self.scenario_, writer=writer, **budget, **loop)
             else:
                 from .store import RolloutStore
 
                 out_path = Path(out)
                 make_out_directory(out_path)
-                with RolloutStore.create_run(out_path, **self.metadata()) as writer:
-                    result.out, result.run_id = str(out_path), writer.run_id
+                with RolloutStore.create_run(out_path, **self.metadata()) as store_writer:
+                    result.out, result.run_id = str(out_path), store_writer.run_id
                     if on_open is not None:
-                        on_open(writer)
-                    learned = run_learning(self.simulator_, self.learner_, self.scenario_, n_rollouts=n_rollouts,
-                                           n_updates=n_updates, writer=writer, executor=executor,
-                                           on_rollout=on_rollout, record_trajectory=self.record_trajectory,
-                                           until=until)
+                        on_open(store_writer)
+                    learned = run_learning(self.simulator_, self.learner_, self.scenario_, writer=store_writer,
+                                           **budget, **loop)
         finally:
             executor.close()
         for name in ("rollouts", "n_updates", "seconds", "interrupted", "stop_signal"):
@@ -349,41 +381,21 @@ class Experiment:
         return result
 
 
-def _check_settings(settings: Mapping[str, Any], declared: Mapping[str, Any], owner: str, what: str,
-                    option: str) -> dict[str, Any]:
-    """Settings given as Python values or as ``key=value`` strings, checked against ``declared`` (name -> type)."""
-    if isinstance(settings, (list, tuple)):
-        return parse_settings(settings, declared, owner, option=option, what=what)
-    out = {}
-    for key, value in dict(settings).items():
-        if key not in declared:
-            # the same message as the command line's
-            parse_settings([f"{key}=0"], declared, owner, option=option, what=what)
-        kind = declared[key]
-        if isinstance(value, str) and kind is not str:
-            value = parse_settings([f"{key}={value}"], {key: kind}, owner, option=option, what=what)[key]
-        elif not _fits(value, kind):
-            raise ConfigError(f"{owner}: {what} {key}={value!r} is not of type {type_name(kind)}",
-                              f"give {key} a {type_name(kind)}")
-        out[key] = value
-    return out
+def run(spec: RunSpec, **options: Any) -> "ExperimentResult":
+    """Run ``spec``: ``Experiment(spec).run(**options)`` (``out=``, ``on_rollout=``, ``until=``, ...)."""
+    return Experiment(spec).run(**options)
 
 
-def _fits(value: Any, kind: Any) -> bool:
-    import typing
-
-    args = typing.get_args(kind)
-    if args:
-        return any(_fits(value, a) for a in args)
-    if kind is type(None):
-        return value is None
-    if kind is float:
-        return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    if kind is int:
-        return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-    if isinstance(kind, type):
-        return isinstance(value, kind)
-    return True
+def _tell_warm_start(learner: Any, rollouts: list[Rollout], sources: Sequence[str]) -> None:
+    """``learner.warm_start(rollouts)``, with ``sources=`` (the stores' paths) when its ``warm_start`` takes it."""
+    try:
+        takes_sources = "sources" in inspect.signature(learner.warm_start).parameters
+    except (TypeError, ValueError):
+        takes_sources = False
+    if takes_sources:
+        learner.warm_start(rollouts, sources=tuple(sources))
+    else:
+        learner.warm_start(rollouts)
 
 
 def make_out_directory(out_path: Path) -> None:

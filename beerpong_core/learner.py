@@ -34,11 +34,13 @@ What the base class provides:
   clipped), ``history_`` (every rollout told), ``prior_`` (warm-start
   rollouts), ``n_updates_``, ``task_`` (:class:`~beerpong_core.task.Task`,
   or None), then the subclass's :meth:`_setup`.
-* ``warm_start(rollouts)``: keeps them in ``prior_``; at the first ``ask``,
+* ``warm_start(rollouts, sources=())``: keeps them in ``prior_``; at the first ``ask``,
   ``theta_`` becomes :func:`nearest_stored_throw` for the cup asked about
   (a success at this cup if one was stored, else the throw whose second
   bounce came down nearest the cup).  A learner that uses stored rollouts
   otherwise (OSP fits its model on them) overrides :meth:`_start_from_prior`.
+* ``summary()``: what the warm start did, in words (``warm_start_summary_``;
+  ``bp learn`` prints it).
 * ``ask`` returns a copy of :meth:`_propose`'s batch as ``(n_batch, n_params)``;
   ``tell`` records the rollouts, the best so far (``best_rollout_``,
   ``best_params_``) and calls :meth:`_update`.  ``tell`` may receive a prefix
@@ -169,9 +171,16 @@ class BaseLearner:
     def _setup(self) -> None:
         """Hook for learner-specific state."""
 
-    def warm_start(self, rollouts: Sequence[Rollout]) -> None:
+    def warm_start(self, rollouts: Sequence[Rollout], sources: Sequence[str] = ()) -> None:
+        """Keep ``rollouts`` in ``prior_``; ``sources`` are the paths of the stores they came from (a learner
+        may read files of its own shipped beside them)."""
         self._require_setup("warm_start")
         self.prior_.extend(rollouts)
+
+    def summary(self) -> str:
+        """What this learner has to say of its start, in one line ("" when nothing): how it used a warm start
+        or a model file.  ``bp learn`` prints it before the first throw and after the run."""
+        return self.warm_start_summary_
 
     def clip(self, theta: np.ndarray) -> np.ndarray:
         return np.clip(theta, self.low_, self.high_)

@@ -23,12 +23,9 @@ Batches and cups:
 
 from __future__ import annotations
 
-import difflib
-import math
 import time
-import typing
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
@@ -36,7 +33,7 @@ from .errors import ConfigError
 from .executors import ExecutorError
 from .rollout import Rollout
 
-__all__ = ["LearnResult", "run_learning", "parse_settings"]
+__all__ = ["LearnResult", "run_learning"]
 
 
 @dataclass
@@ -228,67 +225,3 @@ class _StopFlag:
 
     def __exit__(self, *exc) -> None:
         self._handling.__exit__(*exc)
-
-
-def _parse_value(key: str, text: str, kind: Any, option: str = "--set") -> Any:
-    args = typing.get_args(kind)
-    if args:  # X | None
-        if type(None) in args and text.strip().lower() in ("none", "null", ""):
-            return None
-        others = [a for a in args if a is not type(None)]
-        if len(others) == 1:
-            return _parse_value(key, text, others[0], option)
-        raise ConfigError(f"{option} {key}: its type {kind} cannot be given on the command line",
-                          "set it from Python instead")
-    try:
-        if kind is bool:
-            low = text.strip().lower()
-            if low in ("1", "true", "yes", "on"):
-                return True
-            if low in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(text)
-        if kind is int:
-            return int(text)
-        if kind is float:
-            value = float(text)
-            if not math.isfinite(value):
-                raise ValueError(text)
-            return value
-        return kind(text)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{option} {key}={text}: expected a value of type {kind.__name__}",
-                          f"give {key} a {kind.__name__}, e.g. {option} {key}={ {int: '10', float: '0.5', bool: 'true'}.get(kind, 'VALUE') }") from None
-
-
-def parse_settings(items: Sequence[str], declared: Mapping[str, Any], owner: str, *, option: str = "--set",
-                   what: str = "hyperparameter") -> dict[str, Any]:
-    """``["key=value", ...]`` -> typed keyword arguments, validated against ``declared`` (name -> type).
-
-    ``option`` names the command-line option in messages (``--set``,
-    ``--scenario-set``) and ``what`` the kind of setting.  A type ``X | None``
-    also takes ``none``.
-    """
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(f"{option} {item!r} is not of the form key=value", f"write {option} key=value")
-        if key not in declared:
-            known = ", ".join(f"{k} ({type_name(t)})" for k, t in declared.items()) or "none"
-            close = difflib.get_close_matches(key, list(declared), n=1)
-            hint = f"did you mean {close[0]!r}? " if close else ""
-            raise ConfigError(f"{owner} has no {what} {key!r}", f"{hint}use one of: {known}")
-        if key in out:
-            raise ConfigError(f"{option} {key} is given twice", f"give each {what} once (keep one of the values)")
-        out[key] = _parse_value(key, value, declared[key], option)
-    return out
-
-
-def type_name(kind: Any) -> str:
-    """``float``, ``int``, ``float or none``: how a declared type reads in messages."""
-    args = typing.get_args(kind)
-    if args:
-        return " or ".join("none" if a is type(None) else getattr(a, "__name__", str(a)) for a in args)
-    return getattr(kind, "__name__", str(kind))

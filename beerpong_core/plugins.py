@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterable, Mapping
 import pluggy
 
 from . import hookspecs
-from .errors import BeerpongError, ConfigError, PluginError
+from .errors import BeerpongError, BeerpongWarning, ConfigError, PluginError
 
 __all__ = ["PluginWarning", "Entry", "Registry", "Lazy", "call_factory", "get_plugin_manager", "get_registry",
            "reset"]
@@ -40,7 +40,7 @@ __all__ = ["PluginWarning", "Entry", "Registry", "Lazy", "call_factory", "get_pl
 KINDS = ("simulators", "learners", "scenarios")
 
 
-class PluginWarning(UserWarning):
+class PluginWarning(BeerpongWarning):
     """A plugin could not be loaded; the rest of beerpong works without it."""
 
 

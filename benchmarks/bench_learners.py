@@ -34,7 +34,7 @@ def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) ->
     from beerpong_core.experiment import Experiment
     from metrics import entered_cup
 
-    exp = Experiment(learner=learner, scenario="static", cup=cup, seed=seed,
+    exp = Experiment(learner=learner, scenario="static", cup=cup, seed=seed, rollouts=budget,
                      learner_settings=settings.get(learner, {})).build()
     sim, lr = exp.simulator_, exp.learner_
     cup_position = sim.cup_position(cup)
@@ -60,7 +60,7 @@ def one_run(learner: str, seed: int, cup: float, budget: int, settings: dict) ->
         return first["policy"] is not None and first["k"] is not None
 
     t0 = time.perf_counter()
-    res = exp.run(n_rollouts=budget, on_rollout=on_rollout, until=until)
+    res = exp.run(on_rollout=on_rollout, until=until)
     return {"learner": learner, "seed": seed, "cup": cup, "first_success": first["k"],
             "first_policy_success": first["policy"], "rollouts": len(res.rollouts),
             "first_entry": first["entry"], "entries": first["entries"], "seconds": round(time.perf_counter() - t0, 2)}
@@ -104,7 +104,7 @@ def main() -> int:
     ap.add_argument("--set", dest="settings", action="append", default=[], metavar="LEARNER.KEY=VALUE")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    from beerpong_core.learning import parse_settings
+    from beerpong_core.settings import parse_settings
     from beerpong_core.plugins import get_registry, resolve
 
     by_learner: dict = {}

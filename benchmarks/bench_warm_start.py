@@ -31,7 +31,7 @@ def run(cup: float, seed: int, budget: int, data: str | None, settings: dict, le
     from beerpong_core.experiment import Experiment
     from metrics import entered_cup
 
-    exp = Experiment(learner=learner, cup=cup, seed=seed, learner_settings=settings,
+    exp = Experiment(learner=learner, cup=cup, seed=seed, learner_settings=settings, rollouts=budget,
                      warm_start=(data,) if data else ()).build()
     state = {"first": None, "entry": None, "entries": 0, "first_ask": None}
 
@@ -45,7 +45,7 @@ def run(cup: float, seed: int, budget: int, data: str | None, settings: dict, le
             state["first"] = k + 1
 
     t0 = time.perf_counter()
-    res = exp.run(n_rollouts=budget, on_rollout=on_rollout, until=lambda _: state["first"] is not None)
+    res = exp.run(on_rollout=on_rollout, until=lambda _: state["first"] is not None)
     return {"cup": cup, "seed": seed, "warm": bool(data), "first_success": state["first"],
             "first_entry": state["entry"], "entries": state["entries"], "rollouts": len(res.rollouts),
             "first_rollout_seconds": round(state["first_ask"], 2), "seconds": round(time.perf_counter() - t0, 2)}
@@ -65,7 +65,7 @@ def main() -> int:
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     from beerpong_core.experiment import Experiment
-    from beerpong_core.learning import parse_settings
+    from beerpong_core.settings import parse_settings
 
     settings = parse_settings(args.settings, Experiment.learner_class(args.learner).hyperparameters, args.learner)
     from beerpong_core.store import open_store

@@ -292,7 +292,7 @@ def test_quick_shifting_bench_marks_the_moves_and_counts_the_first_throws_after_
 
 
 def test_cups_random_is_the_default_protocol():
-    from beerpong_core.bench.cli import _cups
+    from beerpong_core.cli.bench import _cups
 
     assert _cups(()) is None and _cups(("random",)) is None and _cups(("Random",)) is None
     assert _cups(("2.5", "3.1")) == (2.5, 3.1)

@@ -523,16 +523,14 @@ def test_store_best_at_one_cup_of_a_shifting_run_gives_the_row_within_the_run(tm
 
 
 def test_throw_seed_is_the_initial_policy_bp_learn_starts_from(tmp_path):
-    """bp throw --seed S throws OSP's first rollout of bp learn --seed S; --init-seed still works, with a warning."""
+    """bp throw --seed S throws OSP's first rollout of bp learn --seed S; a negative seed is one line."""
     out = tmp_path / "one.h5"
     learn = runner().invoke(cli, ["learn", "--plugin", "osp", "--seed", "4", "--rollouts", "1", "-o", str(out), "-q"])
     assert learn.exit_code == 0, learn.output
     throw = runner().invoke(cli, ["throw", "--seed", "4", "--json"])
-    old = runner().invoke(cli, ["throw", "--init-seed", "4", "--json"])
     from beerpong_core.store import open_store
 
     with open_store(out) as store:
         first = store.rollouts()[0]
     assert json.loads(throw.stdout)["parameters"] == first.parameters.tolist()
-    assert json.loads(old.stdout)["parameters"] == first.parameters.tolist()
-    assert "--init-seed is deprecated" in old.stderr
+    assert_user_error(runner().invoke(cli, ["throw", "--seed", "-1"]), "--seed", "-1")

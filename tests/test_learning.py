@@ -520,11 +520,11 @@ def test_bool_hyperparameter_of_osp_is_parsed():
     (["--plugin", "nope"], ["no learner named 'nope'", "fd", "osp", "power"]),
     (["--plugin", "ops"], ["no learner named 'ops'", "did you mean 'osp'?"]),
     (["--plugin", "fd", "--sim", "nope"], ["no simulator named 'nope'", "drake"]),
-    (["--plugin", "fd", "--rollouts", "5", "--updates", "1"], ["--rollouts and --updates both given"]),
+    (["--plugin", "fd", "--rollouts", "5", "--updates", "1"], ["both a number of rollouts and of updates given"]),
     (["--plugin", "fd", "--cup", "9"], ["outside the scene's range"]),
-    (["--plugin", "fd", "--workers", "0"], ["--workers must be >= 1"]),
-    (["--plugin", "fd", "--scenario", "shifting", "--every", "0"], ["every >= 1"]),
-    (["--plugin", "fd", "--gp", "model.h5"], ["learner 'fd' takes no model file"]),
+    (["--plugin", "fd", "--workers", "0"], ["workers must be an integer >= 1"]),
+    (["--plugin", "fd", "--scenario", "shifting", "--scenario-set", "every=0"], ["every >= 1"]),
+    (["--plugin", "fd", "--model", "model.h5"], ["learner 'fd' takes no model file"]),
     (["--plugin", "fd", "--model", "model.h5"], ["learner 'fd' takes no model file", "drop --model"]),
     (["--plugin", "fd", "--scenario-set", "every=3"], ["scenario 'static' has no option 'every'"]),
     (["--plugin", "fd", "--scenario", "shifting", "--scenario-set", "evry=3"], ["did you mean 'every'"]),
@@ -549,7 +549,7 @@ def test_negative_seed_is_a_user_error():
 
 @pytest.mark.parametrize("length", [["--rollouts", "0"], ["--updates", "0"], ["--rollouts", "-3"]])
 def test_zero_run_length_is_refused_before_anything_is_written(length):
-    assert_user_error(bp("learn", "--plugin", "fd", *length, "--out", "x.h5", "--quiet"), "at least 1")
+    assert_user_error(bp("learn", "--plugin", "fd", *length, "--out", "x.h5", "--quiet"), "must be an integer >= 1")
     assert not Path("x.h5").exists()
 
 
@@ -695,6 +695,7 @@ def test_a_killed_worker_is_replaced_and_the_run_completes_with_the_serial_rollo
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr.decode()
+    assert "warning: 1 dask worker process died during the run" in stderr.decode(), stderr.decode()
     subprocess.run([*cmd, "--out", str(serial)], cwd=tmp_path, env=subprocess_env, check=True, timeout=300)
     with open_store(out) as a, open_store(serial) as b:
         (run,) = a.runs()

@@ -625,8 +625,8 @@ def test_every_place_that_builds_a_plugin_turns_its_exception_into_a_user_error(
          "RuntimeError: flaky cannot start")
     assert error_of(lambda: Experiment(learner="picky", learner_settings=["step=3"], simulator="line").build()) == \
         f"learner 'picky' {source} failed with --set step=3.0: ValueError: step must be at most 1"
-    assert error_of(lambda: Experiment(learner="picky", simulator="line", simulator_options={"width": 2}).build()) \
-        .startswith(f"simulator 'line' {source} failed with simulator option width=2: KeyError:")
+    assert error_of(lambda: Experiment(learner="picky", simulator="line", simulator_settings={"width": 2}).build()) \
+        .startswith(f"simulator 'line' {source} failed with --sim-set width=2: KeyError:")
     assert "simulator 'line'" in error_of(lambda: SimulatorSpec("line", {"width": 2}).build())
     # the plugin's own user error passes as it is
     with pytest.raises(ConfigError, match="^far: strict mode is not ready"):
@@ -634,20 +634,21 @@ def test_every_place_that_builds_a_plugin_turns_its_exception_into_a_user_error(
     pytest.importorskip("gymnasium")
     from beerpong_core.envs import BeerpongEnv
 
-    assert "scenario_settings far=9.0: ValueError" in error_of(
+    assert "--scenario-set far=9.0: ValueError" in error_of(
         lambda: BeerpongEnv(simulator="line", scenario="far", scenario_settings={"far": 9.0}))
-    assert "simulator_options width=2: KeyError" in error_of(
-        lambda: BeerpongEnv(simulator="line", simulator_options={"width": 2}))
+    assert "--sim-set width=2: KeyError" in error_of(
+        lambda: BeerpongEnv(simulator="line", simulator_settings={"width": 2}))
 
 
 def test_the_cli_s_simulators_are_built_by_the_shared_helper(faulty_plugin, tmp_path):
     from click.testing import CliRunner
 
-    from beerpong_core.cli import cli, make_simulator
+    from beerpong_core.cli import cli
+    from beerpong_core.experiment import build_simulator
     from beerpong_core.testing import assert_user_error
 
-    with pytest.raises(BeerpongError, match="simulator 'line' .* failed with simulator option width=2: KeyError"):
-        make_simulator("line", {"width": 2})
+    with pytest.raises(BeerpongError, match="simulator 'line' .* failed with --sim-set width=2: KeyError"):
+        build_simulator("line", {"width": 2})
     res = CliRunner().invoke(cli, ["learn", "--plugin", "picky", "--sim", "line", "--set", "step=3", "--quiet",
                                    "--rollouts", "1", "--out", str(tmp_path / "r.h5")])
     assert_user_error(res, "learner 'picky' (plugin 'faulty_plugin') failed with --set step=3.0: ValueError: "

@@ -47,8 +47,8 @@ def shifting_store(tmp_path_factory):
     from beerpong_core.experiment import Experiment
 
     path = tmp_path_factory.mktemp("replay") / "shift.h5"
-    Experiment(learner="power", scenario="shifting", scenario_settings={"every": 5}, seed=3).run(n_rollouts=12,
-                                                                                                out=str(path))
+    Experiment(learner="power", scenario="shifting", scenario_settings={"every": 5}, seed=3, rollouts=12).run(
+        out=str(path))
     return path
 
 

@@ -43,25 +43,25 @@ def test_registered_as_plugins():
     # every scenario gets cup, cup_range and seed; options only as it declares them
     s = reg.scenarios["static"].factory(cup=2.5, cup_range=(2.0, 3.7), seed=3)
     assert s.cup_distance(123) == 2.5
-    assert StaticScenario.options == {} and set(ShiftingScenario.options) == {"every", "low", "high"}
+    assert StaticScenario.options == {} and set(ShiftingScenario.options) == {"every", "low", "high", "draw_first"}
 
 
 def test_scenario_options_come_from_scenario_set_and_are_checked(tmp_path):
-    from beerpong_core.experiment import Experiment
     from beerpong_core.errors import ConfigError
-    from beerpong_core.testing import LineSimulator
+    from beerpong_core.experiment import Experiment
+    from beerpong_core.testing import LineSimulator, registered
 
-    exp = Experiment(learner="power", simulator=LineSimulator(), scenario="shifting", cup=2.5,
-                     scenario_settings=["every=3", "low=2.2", "high=2.6"]).build()
-    assert (exp.scenario_.every, exp.scenario_.low, exp.scenario_.high) == (3, 2.2, 2.6)
-    with pytest.raises(ConfigError, match="scenario 'static' has no option 'every'"):
-        Experiment(learner="power", simulator=LineSimulator(), scenario_settings=["every=3"]).build()
-    with pytest.raises(ConfigError, match="did you mean 'every'"):
-        Experiment(learner="power", simulator=LineSimulator(), scenario="shifting",
-                   scenario_settings=["evry=3"]).build()
-    with pytest.raises(ConfigError, match="leaves the simulator's cup range"):
-        Experiment(learner="power", simulator=LineSimulator(), scenario="shifting",
-                   scenario_settings={"high": 9.0}).build()
+    with registered(simulators={"line": LineSimulator}):
+        exp = Experiment(learner="power", simulator="line", scenario="shifting", cup=2.5,
+                         scenario_settings=["every=3", "low=2.2", "high=2.6"]).build()
+        assert (exp.scenario_.every, exp.scenario_.low, exp.scenario_.high) == (3, 2.2, 2.6)
+        assert exp.spec_.scenario_settings == {"every": 3, "low": 2.2, "high": 2.6}  # typed, as stored
+        with pytest.raises(ConfigError, match="scenario 'static' has no option 'every'"):
+            Experiment(learner="power", simulator="line", scenario_settings=["every=3"]).build()
+        with pytest.raises(ConfigError, match="did you mean 'every'"):
+            Experiment(learner="power", simulator="line", scenario="shifting", scenario_settings=["evry=3"]).build()
+        with pytest.raises(ConfigError, match="leaves the simulator's cup range"):
+            Experiment(learner="power", simulator="line", scenario="shifting", scenario_settings={"high": 9.0}).build()
 
 
 # ---------------------------------------------------------------- shifting

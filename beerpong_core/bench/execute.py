@@ -1,9 +1,10 @@
 """Running a bench's trials on dask.distributed, every rollout stored by the driver.
 
-* :func:`run_trial` runs on a worker: one whole learning run
-  (:class:`~beerpong_core.experiment.Experiment`, no store), with the
-  worker's simulator built once and reused (:func:`worker_simulator`).  It
-  returns the rollouts with their (iteration, sample) indices.
+* :func:`run_trial` runs on a worker: one whole learning run, the trial's
+  :class:`~beerpong_core.spec.RunSpec` (``Trial.run_spec``) run by
+  :class:`~beerpong_core.experiment.Experiment` into no store, with the
+  worker's simulator built once and reused.  It returns the rollouts with
+  their (iteration, sample) indices.
 * :func:`run_bench` is the driver: it starts a ``LocalCluster`` of
   ``workers`` single-threaded worker processes (or connects to
   ``scheduler``), submits the trials not stored yet, and writes each
@@ -42,18 +43,6 @@ __all__ = ["run_trial", "run_bench", "check_out", "trial_rollouts", "stored_tria
 
 STORE_NAME = "rollouts.h5"
 SPEC_NAME = "bench.json"
-
-_SIMULATORS: dict[str, Any] = {}
-
-
-def worker_simulator(name: str) -> Any:
-    """The simulator ``name`` of this process, built once (Drake diagrams are not picklable, and cost ~1 s)."""
-    if name not in _SIMULATORS:
-        from ..plugins import call_factory, get_registry
-
-        _SIMULATORS[name] = call_factory(get_registry().get("simulators", name))
-    return _SIMULATORS[name]
-
 
 class _Recorder:
     """Stands in for a store writer inside a worker: keeps each rollout with its indices.
@@ -101,8 +90,7 @@ def trial_rollouts(trials: list[Trial], simulator: str = "drake") -> list[int]:
             continue
         key = json.dumps([t.learner, dict(t.learner_settings)], sort_keys=True, default=str)
         if key not in sizes:
-            exp = Experiment(learner=t.learner, simulator=worker_simulator(simulator), scenario="static", cup=t.cup,
-                             seed=t.seed, learner_settings=dict(t.learner_settings)).build()
+            exp = Experiment(t.run_spec(simulator).replace(warm_start=()), reuse_simulator=True).build()
             sizes[key] = batch_size_of(exp.learner_)
         out.append(int(t.n_updates or 0) * sizes[key])
     return out
@@ -113,22 +101,11 @@ def run_trial(trial: Trial, simulator: str = "drake", progress_topic: str | None
 
     With ``progress_topic``, every batch is reported as a dask event of that topic as it finishes."""
     from ..experiment import Experiment
-    from ..learning import run_learning
-    from ..scenarios import ShiftingScenario
 
     t0 = time.perf_counter()
-    sim = worker_simulator(simulator)
-    if trial.kind == "static":
-        exp = Experiment(learner=trial.learner, simulator=sim, scenario="static", cup=trial.cup, seed=trial.seed,
-                         learner_settings=dict(trial.learner_settings), warm_start=trial.warm_start)
-    else:
-        scenario = ShiftingScenario(cup_range=tuple(sim.cup_range), every=int(trial.every), seed=trial.seed)
-        exp = Experiment(learner=trial.learner, simulator=sim, scenario=scenario, seed=trial.seed,
-                         learner_settings=dict(trial.learner_settings), warm_start=trial.warm_start)
-    exp.build()
+    exp = Experiment(trial.run_spec(simulator), reuse_simulator=True)
     recorder = _Recorder(trial.key, progress_topic)
-    run_learning(exp.simulator_, exp.learner_, exp.scenario_, n_rollouts=trial.n_rollouts, n_updates=trial.n_updates,
-                 writer=recorder)
+    exp.run(writer=recorder)
     return {"trial": trial, "rows": recorder.rows, "metadata": exp.metadata(), "seconds": time.perf_counter() - t0}
 
 

@@ -19,6 +19,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..errors import ConfigError
+from ..spec import RunSpec
 
 __all__ = ["BenchSpec", "Trial", "PAPER_UPDATES", "DEFAULT_UPDATES", "quick_spec"]
 
@@ -49,6 +50,16 @@ class Trial:
     def key(self) -> str:
         """A stable id: what resume matches stored runs by."""
         return f"{self.kind}/{self.learner}/{self.index}"
+
+    def run_spec(self, simulator: str = "drake") -> RunSpec:
+        """The trial as a run (:class:`~beerpong_core.spec.RunSpec`): static at its cup for ``n_updates``, or
+        the shifting cup, every cup drawn, for ``n_rollouts``."""
+        common = dict(learner=self.learner, learner_settings=dict(self.learner_settings), simulator=simulator,
+                      seed=self.seed, warm_start=tuple(self.warm_start))
+        if self.kind == "static":
+            return RunSpec(scenario="static", cup=self.cup, updates=self.n_updates, **common)
+        return RunSpec(scenario="shifting", scenario_settings={"every": int(self.every or 10), "draw_first": True},
+                       rollouts=self.n_rollouts, **common)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

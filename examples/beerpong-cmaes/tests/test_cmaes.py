@@ -59,14 +59,15 @@ def test_learns_on_the_line():
     it still samples a best of 0.9995 but its mean ends 1.2 m off.
     """
     from beerpong_core.experiment import Experiment
-    from beerpong_core.testing import LineSimulator
+    from beerpong_core.testing import LineSimulator, registered
 
-    sim = LineSimulator()
-    exp = Experiment(learner="cmaes", simulator=sim, cup=2.8, seed=0, learner_settings={"sigma_fraction": 0.02})
-    result = exp.run(n_rollouts=200)
+    with registered(simulators={"line": LineSimulator}):
+        exp = Experiment(learner="cmaes", simulator="line", cup=2.8, seed=0, rollouts=200,
+                         learner_settings={"sigma_fraction": 0.02})
+        result = exp.run()
     assert len(result.rollouts) == 200
     assert result.best_reward > 0.9
-    assert abs(sim.d2(result.learner.theta_) - 2.8) < 0.2
+    assert abs(exp.simulator_.d2(result.learner.theta_) - 2.8) < 0.2
 
 
 # the design for a prefix told: the next ask completes the generation, and cma is told whole generations

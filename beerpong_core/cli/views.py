@@ -12,15 +12,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
 import click
 
-from .comparison import DEFAULT_TOLERANCE, compare
-from .errors import ConfigError
+from ..comparison import DEFAULT_TOLERANCE, compare
+from ..errors import ConfigError
+from .options import SIM_SET_HELP
 
-# cli.py adds these commands to the bp group; the helpers they share with bp throw and bp store are imported from
-# it inside the commands (cli.py imports this module, and runs as __main__ under python -m beerpong_core.cli)
+__all__ = ["replay_cmd", "plot_cmd"]
 
 
 @click.command("replay")
@@ -35,6 +34,7 @@ from .errors import ConfigError
               show_default="the file's cup, else the simulator's default",
               help="Cup distance (m) to throw at (a stored throw at another cup is not compared).")
 @click.option("--sim", "sim_name", default="drake", show_default=True, help="Simulator for --params.")
+@click.option("--sim-set", "sim_settings", multiple=True, metavar="KEY=VALUE", help=f"With --params: {SIM_SET_HELP}")
 @click.option("--html", "html_out", type=click.Path(dir_okay=False), default=None,
               help="Write a self-contained 3-D animation (opens offline in a browser).")
 @click.option("--png", "png_out", type=click.Path(dir_okay=False), default=None,
@@ -44,8 +44,8 @@ from .errors import ConfigError
                    "the outcome (status, success, bounces) must be identical.")
 @click.option("--json", "as_json", is_flag=True, help="Print the re-simulated record and the comparison as JSON.")
 def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: bool, params_file: str | None,
-               cup: float | None, sim_name: str, html_out: str | None, png_out: str | None, tolerance: float,
-               as_json: bool) -> None:
+               cup: float | None, sim_name: str, sim_settings: tuple[str, ...], html_out: str | None,
+               png_out: str | None, tolerance: float, as_json: bool) -> None:
     """Re-simulate one throw, compare it with the stored rollout, and draw it.
 
     On the machine that recorded the store the replay is the same bit for bit; on another machine the last bits
@@ -58,8 +58,12 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
       bp replay datasets/run42.h5 --run 2 --rollout 45 --png throw.png
       bp replay --params best.json --html throw.html      parameters from bp store best
     """
-    from .cli import _check_bounds, _validate_cli_params, make_simulator, simulator_of_run, stored_rollout
+    from ..experiment import build_simulator
+    from ..parameters import as_parameters, check_bounds, throw_from_file
+    from ..stored import simulator_of_run, stored_rollout
 
+    if png_out is not None:
+        _check_figure_name(png_out, "--png")
     stored = None
     if store is not None:
         if params_file is not None:
@@ -68,21 +72,25 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
             raise ConfigError("--best and --rollout both given", "use one of them")
         if row is not None and run_id is None:
             raise ConfigError("--rollout needs --run", "name the run too: --run 2 --rollout 45 (bp store info lists runs)")
+        if sim_settings:
+            raise ConfigError("--sim-set goes with --params", "a stored throw is replayed with its run's simulator")
         stored, source, metadata = stored_rollout(store, run_id, None if row is None else str(row))
-        sim = simulator_of_run(metadata)
+        sim, warning = simulator_of_run(metadata)
+        if warning:
+            click.echo(f"warning: {warning}", err=True)
         params = stored.parameters
         cup_distance = float(stored.cup_position[1]) if cup is None else cup
     elif params_file is not None:
         if run_id is not None or row is not None or best:
             raise ConfigError("--run, --rollout and --best select a stored throw", "give a STORE, or drop them")
-        sim = make_simulator(sim_name)
-        params, cup_distance, source = _file_throw(params_file, sim.n_params, cup)
+        sim = build_simulator(sim_name, list(sim_settings))
+        params, cup_distance, source = throw_from_file(params_file, sim.n_params, cup)
         cup_distance = sim.default_cup if cup_distance is None else cup_distance
     else:
         raise ConfigError("nothing to replay", "give a STORE (bp replay bp-runs/osp.h5) or --params FILE")
-    arr = _validate_cli_params(params, sim.n_params)
+    arr = as_parameters(params, sim.n_params)
     if stored is None:
-        _check_bounds(sim, arr)
+        check_bounds(sim, arr)
     cup_position = sim.cup_position(cup_distance)
     html = None
     if html_out is not None:
@@ -102,8 +110,8 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         Path(html_out).write_text(html, encoding="utf-8")
         written.append(html_out)
     if png_out is not None:
-        from . import plots
-        from .task import task_of
+        from .. import plots
+        from ..task import task_of
 
         title = (f"{source}\nreward {rollout.reward:.3f}, d2 {rollout.d2:.3f} m, cup {cup_distance:g} m, "
                  f"{len(rollout.bounces)} bounces, {'success' if rollout.success else 'no success'}")
@@ -133,20 +141,15 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         click.echo("(--html FILE for an animation, --png FILE for a side view)", err=True)
 
 
-def _file_throw(path: str, n_params: int, cup: float | None) -> tuple[Any, float | None, str]:
-    """``(parameters, cup or None, label)`` from a file ``bp throw --params`` takes."""
-    from .cli import _pick_throw, load_parameters
+#: What a figure may be written as (matplotlib's formats that need nothing more than matplotlib itself).
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
-    data = load_parameters(path, n_params)
-    if isinstance(data, dict) and "throws" in data:
-        params, file_cup, source = _pick_throw(data, path, cup)
-        return params, file_cup if cup is None else cup, source
-    if isinstance(data, dict):
-        file_cup = data.get("cup")
-        if cup is None and isinstance(file_cup, (int, float)) and not isinstance(file_cup, bool):
-            return data["parameters"], float(file_cup), f"{path} (its cup, {float(file_cup):g} m)"
-        return data["parameters"], cup, path
-    return data, cup, path
+
+def _check_figure_name(path: str, option: str) -> None:
+    """A figure's file name must say a format matplotlib writes (else: its ValueError, a traceback)."""
+    if Path(path).suffix.lower() not in FIGURE_SUFFIXES:
+        raise ConfigError(f"{option} {path!r}: a figure is written as {', '.join(FIGURE_SUFFIXES)}",
+                          f"give {option} a name ending .png (or another of those)")
 
 
 def _quiet_drake(fn, *args):
@@ -181,32 +184,37 @@ def plot_cmd(store: str, run_id: str | None, out: str | None, throws: bool, max_
     """
     import numpy as np
 
-    from . import plots
-    from .cli import _named_run, _stored_rows, simulator_of_run
-    from .store import open_store
+    from .. import plots
+    from ..store import open_store
+    from ..stored import rows as stored_rows
+    from ..stored import run_id as named_run
+    from ..stored import simulator_of_run
 
     with open_store(store) as s:
         runs = s.runs()
         if not runs:
             raise ConfigError(f"{store!r} holds no runs", "record rollouts first (bp learn --out FILE)")
-        wanted = _named_run(s, store, run_id) or runs[-1].run_id
+        wanted = named_run(s, store, run_id) or runs[-1].run_id
         info = next(r for r in runs if r.run_id == wanted)
-        rollouts = [r for _, _, r in _stored_rows(s, wanted)]
+        rollouts = [r for _, _, r in stored_rows(s, wanted)]
     if not rollouts:
         raise ConfigError(f"{wanted} of {store!r} holds no rollouts", "plot another run (bp store info lists them)")
     m = info.metadata
     title = f"{Path(store).name} {wanted}: {m.get('learner')}, {m.get('scenario')}, {len(rollouts)} rollouts"
     out = out or str(Path("bp-runs") / f"{Path(store).stem}-{wanted}{'-throws' if throws else ''}.png")
+    _check_figure_name(out, "-o")
     if throws:
-        from .task import task_of
+        from ..task import task_of
 
-        sim = simulator_of_run(dict(m))
+        sim, warning = simulator_of_run(dict(m))
+        if warning:
+            click.echo(f"warning: {warning}", err=True)
         pick = np.unique(np.linspace(0, len(rollouts) - 1, min(max_throws, len(rollouts))).round().astype(int))
         chosen = [rollouts[i] for i in pick]
         missing = [r for r in chosen if r.ball_trajectory is None]
         if missing:
             click.echo(f"re-simulating {len(missing)} throws for their paths...", err=True)
-        from .progress import ProgressLines
+        from ..progress import ProgressLines
 
         progress = ProgressLines(len(missing), "re-simulating")  # lines only when stderr is not a terminal
         drawn = []

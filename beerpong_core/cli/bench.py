@@ -90,7 +90,7 @@ def static_cmd(learners, trials, seed, settings, out, workers, scheduler, resume
     Defaults to the paper's section 3.2 protocol: 20 trials, each with a cup drawn from U[2, 3.7] m,
     FD and PoWER 30 parameter updates, OSP 50 iterations.
     """
-    from .spec import BenchSpec, quick_spec
+    from ..bench.spec import BenchSpec, quick_spec
 
     names = _learners(learners, ("fd", "power", "osp"))
     extra = {"learner_settings": _learner_settings(settings, names)}
@@ -115,7 +115,7 @@ def static_cmd(learners, trials, seed, settings, out, workers, scheduler, resume
 def shifting_cmd(learners, trials, seed, settings, out, workers, scheduler, resume, quick, quiet, as_json, every,
                  rollouts, warm) -> None:
     """The paper's figure 6: the cup moves to a new U[2, 3.7] m distance every N rollouts."""
-    from .spec import BenchSpec, quick_spec
+    from ..bench.spec import BenchSpec, quick_spec
 
     names = _learners(learners, ("osp",))
     for path in warm:
@@ -138,7 +138,7 @@ def shifting_cmd(learners, trials, seed, settings, out, workers, scheduler, resu
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document on stdout.")
 def report_cmd(directory: str, as_json: bool) -> None:
     """Rebuild summary.json, the figures and report.md of a bench from its store alone."""
-    from .execute import SPEC_NAME, STORE_NAME
+    from ..bench.execute import SPEC_NAME, STORE_NAME
 
     out = Path(directory)
     if not (out / STORE_NAME).is_file() or not (out / SPEC_NAME).is_file():
@@ -162,7 +162,7 @@ def _learners(text: str | None, default: tuple[str, ...]) -> tuple[str, ...]:
 
 def _learner_settings(items, names) -> dict[str, dict[str, Any]]:
     from ..experiment import Experiment
-    from ..learning import parse_settings
+    from ..settings import parse_settings
 
     grouped: dict[str, list[str]] = {}
     for item in items:
@@ -193,13 +193,19 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
     import datetime
 
     from ..progress import ProgressLines, is_terminal
-    from .execute import BenchStopped, check_out, run_bench
+    from ..bench.execute import BenchStopped, check_out, run_bench
 
-    cores = os.cpu_count() or 1
+    from ..executors import usable_workers
+
     if workers is None:
-        workers = cores
+        workers = os.cpu_count() or 1
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}", "use --workers 1 or more")
+    if scheduler is None:  # a cluster of one's own takes what it has; local workers are capped at the cores
+        workers, too_many = usable_workers(workers)
+        if too_many:
+            click.echo(f"warning: {too_many}", err=True)
+    _check_cups(spec)
     if out is None:
         if resume:
             raise ConfigError("--resume needs --out", "give the directory of the bench to continue")
@@ -256,19 +262,32 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
         click.echo(f"report: {out_dir / 'report.md'}  ({timing['wall_seconds']:.0f} s)")
 
 
+def _check_cups(spec) -> None:
+    """Every trial's cup (``--cups``) within the simulator's cup range: a mistake before any worker starts."""
+    if not spec.cups:
+        return
+    from ..experiment import build_simulator
+
+    low, high = build_simulator(spec.simulator).cup_range
+    outside = [c for c in spec.cups if not low <= c <= high]
+    if outside:
+        raise ConfigError(f"--cups {', '.join(f'{c:g}' for c in outside)} m: outside the simulator's cup range "
+                          f"[{low:g}, {high:g}] m", f"give cups within [{low:g}, {high:g}] m, or --cups random")
+
+
 def _environment() -> dict[str, Any]:
-    from .results import environment
+    from ..bench.results import environment
 
     return environment(["bp", *sys.argv[1:]])
 
 
 def _finish(out: Path, spec, as_json: bool, timing: dict | None, env: dict | None = None) -> dict[str, Any]:
     """Summary, figures and report from the store (``spec`` None: read from the bench's directory)."""
-    from .execute import SPEC_NAME, STORE_NAME
-    from .figures import write_figures
-    from .report import write_report
-    from .results import environment, load_records, summarise
-    from .spec import BenchSpec
+    from ..bench.execute import SPEC_NAME, STORE_NAME
+    from ..bench.figures import write_figures
+    from ..bench.report import write_report
+    from ..bench.results import environment, load_records, summarise
+    from ..bench.spec import BenchSpec
 
     if spec is None:
         spec = BenchSpec.from_dict(json.loads((out / SPEC_NAME).read_text()))
