@@ -15,7 +15,7 @@ from beerpong_learners import fit_cache
 from beerpong_learners.fit_cache import FitCache, default_cache_dir
 from beerpong_learners.gp import GaussianProcess
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 RUN42 = REPO / "datasets" / "run42.h5"
 
 

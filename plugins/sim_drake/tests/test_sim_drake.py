@@ -25,7 +25,7 @@ from beerpong_core.protocols import Simulator  # noqa: E402
 from beerpong_core.reward import paper_reward  # noqa: E402
 from beerpong_core.rollout import N_PARAMS, Rollout  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 KNOWN_GOOD = Path(os.environ.get("BEERPONG_KNOWN_GOOD", REPO / "datasets" / "known_good.json"))
 G = 9.81
 CUP = 2.8
@@ -707,7 +707,7 @@ def test_the_bounce_search_s_caches_change_no_rollout(drake_sim, monkeypatch):
     within the tolerance, the outcome identical)."""
     from beerpong_core.store import open_store
 
-    with open_store(Path(__file__).resolve().parents[1] / "datasets" / "run42.h5") as store:
+    with open_store(REPO / "datasets" / "run42.h5") as store:
         stored = sorted(store.rollouts(), key=lambda r: -r.n_bounces)[:3]
     assert min(r.n_bounces for r in stored) >= 4
     cached = [drake_sim.simulate(r.parameters, r.cup_position) for r in stored]
