@@ -8,8 +8,6 @@ tolerance, with the largest differences named.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest

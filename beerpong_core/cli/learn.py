@@ -9,7 +9,6 @@ from typing import Any
 
 import click
 
-from ..errors import ConfigError
 from .options import simulator_options
 
 __all__ = ["learn_cmd", "rerun_cmd", "spec_of_flags"]

@@ -685,18 +685,30 @@ class GaussianProcess:
 
     @classmethod
     def load(cls, path: str | Path) -> GaussianProcess:
-        """Read a model written by :meth:`save`."""
+        """Read a model written by :meth:`save`.
+
+        Bounded: each dataset is checked before it is read (a float dataset of the file's own rank, no external
+        storage or virtual layout, at most :data:`MAX_LOAD_POINTS` points of :data:`MAX_LOAD_DIMS` inputs), and the
+        hyperparameters' JSON is at most 100 kB; a file that is none of this is a ``ValueError`` saying what.
+        """
         import h5py
 
         with h5py.File(path, "r") as f:
+            text = _as_str(f.attrs.get("hyperparameters", "{}"))
+            if len(text) > 100_000:
+                raise ValueError("its hyperparameters attribute is over 100 kB: not a model file's")
+            try:
+                hyperparameters = json.loads(text)
+            except RecursionError:
+                raise ValueError("its hyperparameters attribute nests JSON too deeply") from None
             state: dict[str, Any] = {
                 "format": _as_str(f.attrs.get("format", "")),
                 "version": int(f.attrs.get("version", -1)),
-                "hyperparameters": json.loads(_as_str(f.attrs.get("hyperparameters", "{}"))),
+                "hyperparameters": hyperparameters,
             }
-            for key in ("X", "y", "log_params"):
+            for key, rank in (("X", 2), ("y", 1), ("log_params", 1)):
                 if key in f:
-                    state[key] = f[key][()]
+                    state[key] = _bounded_read(f, key, rank)
         return cls.from_dict(state)
 
     # ------------------------------------------------------------------
@@ -775,6 +787,30 @@ def _jsonable(params: dict[str, Any]) -> dict[str, Any]:
             value = None
         out[key] = value
     return out
+
+
+#: The largest model :meth:`GaussianProcess.load` reads: points, and inputs per point.
+MAX_LOAD_POINTS = 200_000
+MAX_LOAD_DIMS = 1_000
+
+
+def _bounded_read(f: Any, key: str, rank: int) -> NDArray[np.float64]:
+    """Dataset ``key`` of an open model file, read only once its kind and size are what a model's is."""
+    import h5py
+
+    ds = f.get(key)
+    if not isinstance(ds, h5py.Dataset):
+        raise ValueError(f"{key} is not a dataset")
+    if ds.is_virtual or ds.external:
+        raise ValueError(f"{key} keeps its data outside the file (external or virtual storage)")
+    if ds.dtype.kind not in "fiu" or len(ds.shape) != rank:
+        raise ValueError(f"{key} is a {len(ds.shape)}-D {ds.dtype} dataset, not a {rank}-D float one")
+    n = ds.shape[0] if ds.shape else 0
+    d = ds.shape[1] if rank == 2 else 1
+    if n > MAX_LOAD_POINTS + MAX_LOAD_DIMS + 2 or d > MAX_LOAD_DIMS:
+        raise ValueError(f"{key} claims {ds.shape}: more than a model file holds "
+                         f"({MAX_LOAD_POINTS} points of {MAX_LOAD_DIMS} inputs at most)")
+    return np.asarray(ds[()], dtype=float)
 
 
 def _as_str(value: Any) -> str:

@@ -178,8 +178,10 @@ def gp_group() -> None:
               help="Fraction of rollouts held out to measure the prediction error.")
 @click.option("--target", type=click.Choice(["rim", "d2"]), default="rim", show_default=True,
               help="What the model predicts: OSP's default, the rim-plane crossing, or d2 (--set target=d2).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the holdout split and the restarts.")
-@click.option("--restarts", type=int, default=3, show_default=True, help="Random restarts of the likelihood optimiser.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seeds the holdout split and the restarts.")
+@click.option("--restarts", type=click.IntRange(min=0), default=3, show_default=True,
+              help="Random restarts of the likelihood optimiser.")
 @click.option("--allow-mixed-sim", is_flag=True, help="Accept files recorded with different simulator configurations.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def gp_fit(files, out, holdout, target, seed, restarts, allow_mixed_sim, as_json) -> None:
@@ -195,6 +197,8 @@ def gp_fit(files, out, holdout, target, seed, restarts, allow_mixed_sim, as_json
 
     from .gp import GaussianProcess
 
+    if not math.isfinite(holdout):
+        raise ConfigError(f"--holdout {holdout}: not a fraction", "give a fraction in [0, 0.9], e.g. --holdout 0.2")
     if out is not None:
         _refuse_overwriting(out, "model")
     data = _load_data(files, allow_mixed_sim, target)
@@ -261,10 +265,13 @@ def _print_report(report: dict) -> None:
               help="Fraction of a store's rollouts held out and plotted (a model file: leave-one-out instead).")
 @click.option("--target", type=click.Choice(["rim", "d2"]), default="rim", show_default=True,
               help="What the model predicts (stores only; a model file says it itself).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the holdout split and the restarts.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seeds the holdout split and the restarts.")
 @click.option("--allow-mixed-sim", is_flag=True, help="Accept files recorded with different simulator configurations.")
 def gp_plot(files, out, holdout, target, seed, allow_mixed_sim) -> None:
-    """Plot predicted against observed targets (2-std bars): held-out rollouts of stores, or a saved model's
+    """
+    if not math.isfinite(holdout):
+        raise ConfigError(f"--holdout {holdout}: not a fraction", "give a fraction in [0.05, 0.9], e.g. --holdout 0.2")Plot predicted against observed targets (2-std bars): held-out rollouts of stores, or a saved model's
     leave-one-out predictions.
 
     \b
@@ -332,7 +339,7 @@ def _model_file_or_none(files):
         return None  # a store a writer holds, or no HDF5 file: the store reader says what it is
     try:
         gp, _, info = load_model_file(files[0])
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, TypeError) as exc:
         raise ConfigError(f"{files[0]!r} is a damaged GP model file: {exc}", "write it again with bp gp fit --out") from None
     if gp.X_ is None:
         raise ConfigError(f"{files[0]!r} holds an unfitted model", "write it again with bp gp fit --out")

@@ -69,11 +69,41 @@ def load_model_file(path: str | Path) -> tuple[GaussianProcess, list[Rollout] | 
         if "osp" not in f:
             return gp, None, {}
         g = f["osp"]
-        blob = g["rollouts_json"][()].tobytes()
-        info = {"target": _text(g.attrs.get("target")), "rim_height": float(g.attrs.get("rim_height", np.nan)),
-                "report": json.loads(_text(g.attrs.get("report")) or "{}")}
-    rollouts = [Rollout.from_dict(d) for d in json.loads(gzip.decompress(blob).decode("utf-8"))]
+        ds = g.get("rollouts_json")
+        if not isinstance(ds, h5py.Dataset) or ds.dtype != np.uint8 or len(ds.shape) != 1:
+            raise ValueError("osp/rollouts_json is not a byte dataset")
+        if ds.is_virtual or ds.external or ds.shape[0] > Path(path).stat().st_size:
+            raise ValueError("osp/rollouts_json claims more bytes than the file holds")
+        blob = ds[()].tobytes()
+        try:
+            info = {"target": _text(g.attrs.get("target")), "rim_height": float(g.attrs.get("rim_height", np.nan)),
+                    "report": json.loads(_text(g.attrs.get("report")) or "{}")}
+        except RecursionError:
+            raise ValueError("osp's report nests JSON too deeply") from None
+    text = _inflate(blob, MAX_ROLLOUTS_JSON).decode("utf-8")
+    try:
+        records = json.loads(text)
+    except RecursionError:
+        raise ValueError("osp/rollouts_json nests JSON too deeply") from None
+    if not isinstance(records, list) or not all(isinstance(d, dict) for d in records):
+        raise ValueError("osp/rollouts_json is not a list of rollout records")
+    rollouts = [Rollout.from_dict(d) for d in records]
     return gp, rollouts, info
+
+
+#: The most the rollouts of a model file may inflate to (bytes): ~2 kB a rollout, 100,000 rollouts.
+MAX_ROLLOUTS_JSON = 256 * 2**20
+
+
+def _inflate(blob: bytes, limit: int) -> bytes:
+    """``gzip.decompress(blob)``, refused once the output passes ``limit`` bytes (a gzip bomb stops at once)."""
+    import zlib
+
+    inflater = zlib.decompressobj(wbits=16 + zlib.MAX_WBITS)
+    out = inflater.decompress(blob, limit + 1)
+    if len(out) > limit or inflater.unconsumed_tail:
+        raise ValueError(f"osp/rollouts_json inflates to more than {limit // 2**20} MiB: not a model file's")
+    return out
 
 
 def _text(value: Any) -> str:

@@ -343,3 +343,56 @@ def test_gp_fit_replaces_its_own_model_and_gp_plot_only_its_own_png(power_store,
     result = bp("gp", "plot", power_store, "--out", store_copy)
     assert result.exit_code == 2 and "not a PNG" in result.output and "Traceback" not in result.output
     assert store_copy.read_bytes() == power_store.read_bytes()
+
+
+def _crafted_model(fitted_path: Path, path: Path, kind: str) -> Path:
+    """A copy of a real model file made hostile in one way."""
+    import gzip
+    import shutil
+
+    import h5py
+    import numpy as np
+
+    shutil.copy(fitted_path, path)
+    with h5py.File(path, "a") as f:
+        if kind == "gzip-bomb":  # 2 MB on disk that inflates to 2 GB of JSON
+            import zlib
+
+            deflater = zlib.compressobj(9, zlib.DEFLATED, 16 + zlib.MAX_WBITS)
+            block = b" " * 2**20
+            blob = deflater.compress(b"[") + b"".join(deflater.compress(block) for _ in range(2048))
+            blob += deflater.compress(b"]") + deflater.flush()
+            del f["osp/rollouts_json"]
+            f["osp"].create_dataset("rollouts_json", data=np.frombuffer(blob, dtype=np.uint8))
+        elif kind == "huge-X":  # a dataset claiming 10^9 points, none written
+            del f["X"]
+            f.create_dataset("X", shape=(10**9, 15), dtype="f8", chunks=(1024, 15))
+        elif kind == "nested-json":
+            f["osp"].attrs["report"] = "[" * 100_000 + "]" * 100_000
+        elif kind == "rollouts-not-a-list":
+            del f["osp/rollouts_json"]
+            f["osp"].create_dataset("rollouts_json", data=np.frombuffer(gzip.compress(b'{"a": 1}'), dtype=np.uint8))
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["gzip-bomb", "huge-X", "nested-json", "rollouts-not-a-list"])
+def test_a_hostile_model_file_is_one_line_within_seconds_and_bounded_memory(fitted, tmp_path, kind, subprocess_env):
+    """A 3 MB gzip bomb kept bp learn --model busy for more than 60 s; a huge X and deeply nested JSON were tracebacks."""
+    import resource
+    import time
+
+    model = _crafted_model(Path(fitted[0]), tmp_path / f"{kind}.h5", kind)
+
+    def limited() -> None:  # 1 GiB of address space beyond what Python and numpy take to start
+        resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))
+
+    for args in (["learn", "--plugin", "osp", "--model", str(model), "--rollouts", "1", "--out",
+                  str(tmp_path / "r.h5"), "--quiet"], ["gp", "plot", str(model), "-o", str(tmp_path / "p.png")]):
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "beerpong_core", *args], capture_output=True, text=True,
+                              timeout=60, env=subprocess_env, preexec_fn=limited)
+        took = time.perf_counter() - t0
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert "Traceback" not in proc.stderr and proc.stderr.startswith("Error: "), proc.stderr
+        assert took < 15, (args, took)
