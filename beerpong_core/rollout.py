@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["Bounce", "Rollout", "STATUSES", "BODIES", "N_PARAMS"]
+__all__ = ["Bounce", "Rollout", "STATUSES", "BODIES", "N_PARAMS", "FIELD_KINDS"]
 
 #: Number of policy parameters of the paper's DMP policy (3 joints x (goal + 4 weights)).
 N_PARAMS = 15
@@ -92,6 +92,23 @@ class Bounce:
 
 _NAN3 = (math.nan, math.nan, math.nan)
 
+#: What a field of :class:`Rollout` holds, as ``field.metadata["kind"]``: the record coerces its value by it and the
+#: store keeps it by it (``beerpong_core.store.layout``).  ``number``: a float; ``vector3``: a (3,) float array;
+#: ``vector``: a 1-D float array (the policy's parameters); ``flag``: a bool; ``status``: one of :data:`STATUSES`;
+#: ``bounces``, ``flags``, ``trajectory``: the ragged fields, kept in flat tables.
+FIELD_KINDS = ("number", "vector3", "vector", "flag", "status", "bounces", "flags", "trajectory")
+
+
+def _field(default: Any = dataclasses.MISSING, *, kind: str, units: str, doc: str, added: bool = False) -> Any:
+    """A field of the record with its kind, units and meaning (the store's dataset attributes, the docs' table).
+
+    ``added``: the field joined the record after stores were written: a run written before has no such dataset
+    and reads as the field's default (docs/store-format.md marks it as added).  Any new field is ``added=True``.
+    """
+    assert kind in FIELD_KINDS, kind
+    assert not added or default is not dataclasses.MISSING, "a field added to stored records needs a default"
+    return field(default=default, metadata={"kind": kind, "units": units, "doc": doc, "added": added})
+
 
 @dataclass(frozen=True, eq=False)
 class Rollout:
@@ -106,51 +123,83 @@ class Rollout:
     and top centre points over the window from 20 ms before to 4 ms after the
     second bounce.  With fewer than two bounces the reward is 0 and the
     distance terms are NaN.
+
+    Each field says what it is (``dataclasses.fields(Rollout)[i].metadata``: kind, units, meaning): a field added
+    here is stored, read back, exported and listed by the store with no change to the store's code.
     """
 
-    parameters: np.ndarray  # (15,) policy parameters, layout in beerpong_core.dmp
-    cup_position: np.ndarray  # (3,) centre of the cup's bottom on the table, m
-    reward: float
-    status: str = "ok"
-    success: bool = False
-    delta: float = math.nan
-    dist2_bottom: float = math.nan
-    dist2_mid: float = math.nan
-    dist2_top: float = math.nan
-    bounces: tuple[Bounce, ...] = ()
-    release_time: float = math.nan  # s
-    release_position: np.ndarray = field(default=_NAN3)  # (3,) ball centre at release, m
-    release_velocity: np.ndarray = field(default=_NAN3)  # (3,) ball velocity at release, m/s
-    final_position: np.ndarray = field(default=_NAN3)  # (3,) ball centre when the episode ended, m
-    end_time: float = math.nan  # s, episode time when simulation stopped (outcome decided)
+    parameters: np.ndarray = _field(  # (P,) policy parameters, layout in beerpong_core.dmp
+        kind="vector", units="policy-defined",
+        doc="policy parameter vector of the rollout (layout: beerpong_core.dmp)")
+    cup_position: np.ndarray = _field(  # (3,) centre of the cup's bottom on the table, m
+        kind="vector3", units="m", doc="world position of the centre of the cup's bottom; [1] (y) is the cup distance")
+    reward: float = _field(kind="number", units="1", doc="reward exp(-10 * delta); 0 with fewer than two bounces")
+    status: str = _field("ok", kind="status", units="code",
+                         doc="outcome status: HDF5 enum, names in code order in attribute 'codes'")
+    success: bool = _field(False, kind="flag", units="bool",
+                           doc="the game's rule (one table bounce, then only the cup, in the cup at the end), "
+                               "on a safe throw")
+    delta: float = _field(math.nan, kind="number", units="m^2",
+                          doc="dist2_bottom + 0.1 * dist2_mid + 0.1 * dist2_top; NaN with fewer than two bounces")
+    dist2_bottom: float = _field(math.nan, kind="number", units="m^2",
+                                 doc="minimal squared distance ball centre - cup bottom centre around the second "
+                                     "bounce; NaN if none")
+    dist2_mid: float = _field(math.nan, kind="number", units="m^2",
+                              doc="minimal squared distance ball centre - cup middle centre around the second "
+                                  "bounce; NaN if none")
+    dist2_top: float = _field(math.nan, kind="number", units="m^2",
+                              doc="minimal squared distance ball centre - cup top centre around the second bounce; "
+                                  "NaN if none")
+    bounces: tuple[Bounce, ...] = _field((), kind="bounces", units="", doc="contacts after release, in time order")
+    release_time: float = _field(math.nan, kind="number", units="s",
+                                 doc="episode time of ball release; NaN if never released")
+    release_position: np.ndarray = _field(_NAN3, kind="vector3", units="m",  # (3,)
+                                          doc="ball centre at release; NaN if never released")
+    release_velocity: np.ndarray = _field(_NAN3, kind="vector3", units="m/s",  # (3,)
+                                          doc="ball velocity at release; NaN if never released")
+    final_position: np.ndarray = _field(_NAN3, kind="vector3", units="m",  # (3,)
+                                        doc="ball centre when the episode ended")
+    end_time: float = _field(math.nan, kind="number", units="s",  # outcome decided
+                             doc="episode time when simulation stopped")
     # How hard the motors were driven until release: the peak over the active joints of |commanded torque| /
     # torque limit (> 1: the controller asked for more than the motor gives and was clipped), and the time during
     # which any joint was so clipped.  NaN: not measured (a simulator without torque limits, or an old store).
-    peak_torque_ratio: float = math.nan
-    saturated_time: float = math.nan  # s
-    flags: tuple[str, ...] = ()  # e.g. ("position_clipped", "torque_saturated")
-    ball_trajectory: np.ndarray | None = None  # (n, 4) float32 rows [t, x, y, z], after release
+    peak_torque_ratio: float = _field(math.nan, kind="number", units="1", added=True,
+                                      doc="peak |commanded torque| / limit over the active joints until release; "
+                                          "NaN: not measured")
+    saturated_time: float = _field(math.nan, kind="number", units="s", added=True,
+                                   doc="time until release during which a commanded torque exceeded its limit; "
+                                       "NaN: not measured")
+    flags: tuple[str, ...] = _field((), kind="flags", units="",  # e.g. ("position_clipped", "torque_saturated")
+                                    doc="notes on the rollout, e.g. position_clipped, torque_saturated")
+    ball_trajectory: np.ndarray | None = _field(None, kind="trajectory", units="s, m, m, m",
+                                                doc="(n, 4) float32 rows [t, x, y, z], after release")
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "parameters", _frozen_array(self.parameters, None))
-        if self.parameters.ndim != 1:
-            raise ValueError(f"parameters must be one-dimensional, got shape {self.parameters.shape}")
-        object.__setattr__(self, "cup_position", _frozen_array(self.cup_position, (3,)))
-        for name in ("release_position", "release_velocity", "final_position"):
-            object.__setattr__(self, name, _frozen_array(getattr(self, name), (3,)))
-        for name in ("reward", "delta", "dist2_bottom", "dist2_mid", "dist2_top", "release_time", "end_time",
-                     "peak_torque_ratio", "saturated_time"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        object.__setattr__(self, "success", bool(self.success))
-        if self.status not in STATUSES:
-            raise ValueError(f"unknown status {self.status!r}; expected one of {sorted(STATUSES)}")
-        object.__setattr__(self, "bounces", tuple(self.bounces))
-        object.__setattr__(self, "flags", tuple(str(f) for f in self.flags))
-        if self.ball_trajectory is not None:
-            traj = _frozen_array(self.ball_trajectory, None, np.float32)
-            if traj.ndim != 2 or traj.shape[1] != 4:
-                raise ValueError(f"ball_trajectory must have shape (n, 4), got {traj.shape}")
-            object.__setattr__(self, "ball_trajectory", traj)
+        for f in dataclasses.fields(self):
+            kind, value = f.metadata["kind"], getattr(self, f.name)
+            if kind == "number":
+                value = float(value)
+            elif kind == "vector3":
+                value = _frozen_array(value, (3,))
+            elif kind == "vector":
+                value = _frozen_array(value, None)
+                if value.ndim != 1:
+                    raise ValueError(f"{f.name} must be one-dimensional, got shape {value.shape}")
+            elif kind == "flag":
+                value = bool(value)
+            elif kind == "status":
+                if value not in STATUSES:
+                    raise ValueError(f"unknown {f.name} {value!r}; expected one of {sorted(STATUSES)}")
+            elif kind == "bounces":
+                value = tuple(value)
+            elif kind == "flags":
+                value = tuple(str(x) for x in value)
+            elif kind == "trajectory" and value is not None:
+                value = _frozen_array(value, None, np.float32)
+                if value.ndim != 2 or value.shape[1] != 4:
+                    raise ValueError(f"{f.name} must have shape (n, 4), got {value.shape}")
+            object.__setattr__(self, f.name, value)
 
     # ------------------------------------------------------------------ derived
     @property

@@ -124,3 +124,19 @@ def test_export_user_errors(small_store, not_stores, tmp_path):
     for bad, fragment in not_stores.values():
         assert_user_error(bp("store", "export", bad, "--csv", tmp_path / "x.csv"), fragment)
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_export_onto_a_full_disk_is_one_line_and_leaves_no_file(tmp_path, subprocess_env):
+    """Before: a traceback and a 0-byte x.csv.part left behind.  ``ulimit -f`` (1 KiB blocks) makes the disk full
+    for this process only: the CSV of run42.h5 (hundreds of KB) cannot be written."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "x.csv"
+    cmd = f"ulimit -f 16; '{sys.executable}' -m beerpong_core.cli store export '{RUN42}' --csv '{out}'"
+    proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, env=subprocess_env, timeout=120)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert len(lines) == 2 and lines[0].startswith("Error: the file reached the size limit") and "x.csv" in lines[0]
+    assert lines[1].startswith("  fix: ")
+    assert list(tmp_path.iterdir()) == []

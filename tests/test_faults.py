@@ -2,8 +2,10 @@
 
 The other faults are tested beside the code they exercise: kills at each step of an append and of run
 creation (``test_store.py``), SIGKILL / SIGTERM / SIGHUP / SIGINT of ``bp learn`` and of a worker
-(``test_learning.py``), truncated copies, damaged counters and codes (``test_store.py``), a second
-writer, and ``bp gp fit --out`` onto every kind of store (``test_gp_cli.py``).  Here: a disk that fills
+(``test_learning.py``), truncated copies, damaged counters and codes (``test_store.py``), random byte
+flips and crafted stores read under a time and an address-space limit (``test_damaged_stores.py``), a
+full disk under ``bp store export`` (``test_export.py``), a second writer, and ``bp gp fit --out`` onto
+every kind of store (``test_gp_cli.py``).  Here: a disk that fills
 up, as ``ulimit -f`` (a per-process file-size limit, so no root is needed) makes it.
 """
 

@@ -6,12 +6,15 @@ file must still hold every rollout the writer reported as flushed.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import itertools
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -26,12 +29,12 @@ from hypothesis.extra.numpy import arrays
 
 from beerpong_core.errors import StoreError
 from beerpong_core.rollout import BODIES, STATUSES, Bounce, Rollout
+from beerpong_core.store.layout import COLUMNS
 from beerpong_core.store import (
     FORMAT,
     SCHEMA_VERSION,
     RolloutStore,
     RunInfo,
-    _COLUMNS,
     config_hash,
     open_store,
     repair,
@@ -119,6 +122,8 @@ def assert_store_error(excinfo: pytest.ExceptionInfo[BaseException], *words: str
 
 
 # ------------------------------------------------------------- round trip
+# A strategy for each kind of Rollout field (rollout.FIELD_KINDS): the round trip draws every field of the record,
+# so a field added to the Rollout is drawn, stored and compared with no change here.
 f64 = st.floats(allow_nan=True, allow_infinity=True)
 vec3 = st.lists(f64, min_size=3, max_size=3)
 finite3 = st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=3, max_size=3)
@@ -129,60 +134,146 @@ trajectories = st.one_of(
         lambda k: arrays(np.float32, (k, 4), elements=st.floats(width=32, allow_nan=True, allow_infinity=True))
     ),
 )
+KIND_STRATEGIES = {
+    "number": lambda p: f64,
+    "vector3": lambda p: vec3,
+    "vector": lambda p: st.lists(f64, min_size=p, max_size=p),
+    "flag": lambda p: st.booleans(),
+    "status": lambda p: st.sampled_from(sorted(STATUSES)),
+    "bounces": lambda p: st.lists(bounces, max_size=5).map(tuple),
+    "flags": lambda p: st.lists(st.text(max_size=12), max_size=4).map(tuple),
+    "trajectory": lambda p: trajectories,
+}
+# what the store accepts (the writer refuses what no simulator returns): a finite cup, a reward in [0, 1], finite
+# parameters with status ok (below)
+ACCEPTED = {"cup_position": finite3, "reward": st.floats(0.0, 1.0)}
+
+
+def rollouts_of(n_params: int) -> st.SearchStrategy[Rollout]:
+    fields = {f.name: ACCEPTED.get(f.name, KIND_STRATEGIES[f.metadata["kind"]](n_params))
+              for f in dataclasses.fields(Rollout)}
+    return st.builds(Rollout, **fields).map(
+        lambda r: r if r.status != "ok" or np.all(np.isfinite(r.parameters)) else r.replace(status="invalid_parameters"))
 
 
 @st.composite
 def rollout_lists(draw: st.DrawFn) -> tuple[int, list[Rollout]]:
     n_params = draw(st.integers(1, 20))
-    rollouts = draw(st.lists(
-        st.builds(
-            Rollout,
-            parameters=st.lists(f64, min_size=n_params, max_size=n_params),
-            cup_position=finite3,  # what the store accepts: a finite cup, a reward in [0, 1] (see below)
-            reward=st.floats(0.0, 1.0),
-            status=st.sampled_from(sorted(STATUSES)),
-            success=st.booleans(),
-            delta=f64,
-            dist2_bottom=f64,
-            dist2_mid=f64,
-            dist2_top=f64,
-            bounces=st.lists(bounces, max_size=5).map(tuple),
-            release_time=f64,
-            release_position=vec3,
-            release_velocity=vec3,
-            final_position=vec3,
-            end_time=f64,
-            peak_torque_ratio=f64,
-            saturated_time=f64,
-            flags=st.lists(st.text(max_size=12), max_size=4).map(tuple),
-            ball_trajectory=trajectories,
-        ).map(lambda r: r if r.status != "ok" or np.all(np.isfinite(r.parameters))
-              else r.replace(status="invalid_parameters")),
-        min_size=1, max_size=4,
-    ))
-    return n_params, rollouts
+    return n_params, draw(st.lists(rollouts_of(n_params), min_size=1, max_size=4))
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(rollout_lists())
-def test_any_rollout_round_trips(case: tuple[int, list[Rollout]]) -> None:
+def expected_column(name: str, rollouts: list[Rollout]) -> np.ndarray:
+    """What arrays()[name] holds for ``rollouts`` written with iteration i // 4, sample i % 4."""
+    if name == "iteration":
+        return np.array([i // 4 for i in range(len(rollouts))])
+    if name == "sample":
+        return np.array([i % 4 for i in range(len(rollouts))])
+    return np.array([getattr(r, name) for r in rollouts])
+
+
+_cases = itertools.count()
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(case=rollout_lists())
+def test_every_field_of_any_rollout_round_trips_through_a_real_file(tmp_path: Path, case) -> None:
+    """Every field of hypothesis' Rollouts, written to an HDF5 file and read back: equal; arrays() and the table
+    hold every column of the layout as the rollouts do (the table made from the Rollout's fields drives them)."""
+    from beerpong_core.store.export import _VECTOR_PREFIX
+    from beerpong_core.store.layout import ARRAY_COLUMNS, ROLLOUT_COLUMNS
+
     n_params, rollouts = case
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "s.h5"
-        write_run(path, rollouts, n_params=n_params)
-        with open_store(path) as store:
-            back = store.rollouts(with_trajectories=True)
-            assert back == rollouts
-            no_traj = store.rollouts()
-            assert no_traj == [r.replace(ball_trajectory=None) for r in rollouts]
-            a = store.arrays()
-        assert a["parameters"].shape == (len(rollouts), n_params)
-        np.testing.assert_array_equal(a["parameters"], np.array([r.parameters for r in rollouts]))
-        np.testing.assert_array_equal(a["d2"], [r.d2 for r in rollouts])
-        assert list(a["status"]) == [r.status for r in rollouts]
-        assert list(a["success"]) == [r.success for r in rollouts]
-        assert list(a["iteration"]) == [i // 4 for i in range(len(rollouts))]
-        assert list(a["sample"]) == [i % 4 for i in range(len(rollouts))]
+    path = tmp_path / f"s{next(_cases)}.h5"
+    write_run(path, rollouts, n_params=n_params)
+    with open_store(path) as store:
+        assert store.rollouts(with_trajectories=True) == rollouts
+        assert store.rollouts() == [r.replace(ball_trajectory=None) for r in rollouts]
+        a = store.arrays()
+        table = store.table()
+        assert [info.checksums for info in store.runs()] == [True]
+    assert set(a) == {c.name for c in ARRAY_COLUMNS} | {"run", "index"}
+    for col in ARRAY_COLUMNS:
+        want = expected_column(col.name, rollouts)
+        got = a[col.name]
+        assert got.shape == want.shape, col.name
+        assert np.array_equal(got, want, equal_nan=got.dtype.kind == "f"), col.name
+    assert a["parameters"].shape == (len(rollouts), n_params)
+    for col in ROLLOUT_COLUMNS:
+        if col.role not in ("field", "derived") or col.name == "parameters":
+            continue
+        if col.tail == (3,):
+            prefix = _VECTOR_PREFIX.get(col.name, f"{col.name}_")
+            got = np.array([table[prefix + axis] for axis in "xyz"]).T
+        else:
+            got = np.array(table[col.name])
+        assert np.array_equal(got, expected_column(col.name, rollouts), equal_nan=got.dtype.kind == "f"), col.name
+
+
+def test_the_layout_has_a_column_for_every_field_of_the_rollout() -> None:
+    from beerpong_core.store.layout import FIELD_COLUMNS, columns_of
+
+    kept = {c.name for c in FIELD_COLUMNS} | {"bounces", "flags", "ball_trajectory"}  # the ragged: flat tables
+    assert kept == {f.name for f in dataclasses.fields(Rollout)}
+    assert all(c.units and c.description for c in COLUMNS)
+
+    @dataclasses.dataclass(frozen=True)
+    class Odd:
+        x: complex = dataclasses.field(default=0j, metadata={"kind": "complex"})
+
+    with pytest.raises(TypeError, match="Odd.x: the store keeps no field of kind 'complex'"):
+        columns_of(Odd)
+
+
+ADD_A_FIELD = """
+import math, sys
+import numpy as np
+import beerpong_core
+assert beerpong_core.__file__.startswith(sys.argv[1]), beerpong_core.__file__
+from beerpong_core.rollout import Rollout
+from beerpong_core.store import RolloutStore, open_store
+
+old, new = sys.argv[2], sys.argv[3]
+r = Rollout(parameters=np.arange(15.0), cup_position=[0, 2.5, 0.8], reward=0.5, spin_rate=12.5,
+            landing_point=[0.1, 2.4, 0.8])
+kw = dict(learner="x", learner_params={}, scenario="s", scenario_config={}, simulator="toy", simulator_config={},
+          seed=0)
+with RolloutStore.create_run(new, **kw) as run:
+    run.append(r, iteration=0, sample=0)
+with open_store(new) as store:
+    assert store.rollouts() == [r]
+    a, t = store.arrays(), store.table()
+    assert a["spin_rate"].tolist() == [12.5] and a["landing_point"].tolist() == [[0.1, 2.4, 0.8]]
+    assert t["spin_rate"] == [12.5] and t["landing_point_y"] == [2.4]
+with open_store(old) as store:  # a run written before the field existed reads it as its default
+    (back,) = store.rollouts()
+    assert math.isnan(back.spin_rate) and np.isnan(back.landing_point).all()
+    assert np.isnan(store.arrays()["spin_rate"]).all()
+print("ok")
+"""
+
+
+def test_a_field_added_to_the_rollout_alone_is_stored_read_and_exported(tmp_path: Path) -> None:
+    """Issue 22: adding a per-rollout field took ~9 edits in 6 files.  Here a copy of beerpong_core gets two new
+    fields in rollout.py and nothing else: the store writes, reads, returns and exports them, and reads an older
+    run without them as their defaults.  (The simulator that fills them and the docs table are the other two.)"""
+    import shutil
+
+    src = tmp_path / "src"
+    shutil.copytree(REPO / "beerpong_core", src / "beerpong_core", ignore=shutil.ignore_patterns("__pycache__"))
+    rollout_py = src / "beerpong_core" / "rollout.py"
+    text = rollout_py.read_text()
+    anchor = "    flags: tuple[str, ...] = _field("
+    assert text.count(anchor) == 1
+    added = ('    spin_rate: float = _field(math.nan, kind="number", units="rad/s", added=True, doc="ball spin")\n'
+             '    landing_point: np.ndarray = _field(_NAN3, kind="vector3", units="m", added=True, doc="first contact")\n')
+    rollout_py.write_text(text.replace(anchor, added + anchor))
+    old = tmp_path / "old.h5"
+    write_run(old, [make_rollout(1)])
+    env = dict(os.environ, PYTHONPATH=str(src))
+    proc = subprocess.run([sys.executable, "-c", ADD_A_FIELD, str(src), str(old), str(tmp_path / "new.h5")],
+                          capture_output=True, text=True, env=env, timeout=60, cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
 
 
 # ------------------------------------------------------- runs and filters
@@ -249,12 +340,19 @@ def test_append_to_existing_file_adds_a_run(tmp_path: Path) -> None:
         assert [(i.run_id, i.n_rollouts) for i in store.runs()] == [("run-0000", 3), ("run-0001", 1)]
         assert store.rollouts(run=0, with_trajectories=True) == first
     with h5py.File(path, "r") as f:  # a closed store opens in any HDF5 reader
-        assert f.attrs["format"] == FORMAT and f.attrs["schema_version"] == SCHEMA_VERSION
-        for col in _COLUMNS:
+        assert f.attrs["format"].decode() == FORMAT and f.attrs["schema_version"] == SCHEMA_VERSION
+        for col in COLUMNS:
             ds = f["runs/run-0000"][col.name]
             assert ds.attrs["units"] and ds.attrs["description"]
             assert ds.maxshape[0] is None and ds.chunks is not None
-        assert f["runs/run-0000/trajectory"].compression == "gzip"
+        for name, ds in f["runs/run-0000"].items():  # Fletcher-32 on every dataset; gzip and shuffle on one
+            assert ds.fletcher32, name
+            assert (ds.compression, ds.shuffle) == (("gzip", True) if name == "trajectory" else (None, False)), name
+        # text attributes are fixed-length: a variable-length string's bytes would lie in the unchecksummed heap
+        for obj in (f, f["runs/run-0000"], f["runs/run-0000/status"]):
+            for key in obj.attrs:
+                assert h5py.check_string_dtype(obj.attrs.get_id(key).dtype) is None or \
+                    h5py.check_string_dtype(obj.attrs.get_id(key).dtype).length is not None, key
         assert f["runs/run-0000/n_complete"][0] == 3
 
 
@@ -280,16 +378,80 @@ def test_config_hash_is_stable() -> None:
     assert config_hash({"a": 2}) != config_hash(cfg)
 
 
-def test_format_doc_names_every_dataset_and_attribute() -> None:
+def _doc_tables() -> dict[str, str]:
+    """``{dataset: "dtype, shape" cell}`` of the tables under "## Run datasets" in docs/store-format.md, with
+    each row's last cell (its content) under ``name + " content"``."""
     doc = (REPO / "docs" / "store-format.md").read_text()
-    names = [c.name for c in _COLUMNS]
-    names += ["n_complete", "closed", "units", "description", "codes", "format", "schema_version"]
-    names += ["beerpong_version", "learner", "learner_params", "scenario", "scenario_config", "simulator",
-              "simulator_config", "simulator_config_hash", "seed", "start_time", "host", "extra", "n_params",
-              "writer_pid"]
+    section = doc.split("## Run datasets", 1)[1].split("\n## ", 1)[0]
+    rows: dict[str, str] = {}
+    for line in section.splitlines():
+        if not line.startswith("| `"):
+            continue
+        cells = [c.strip() for c in line.strip("|").split(" | ")]
+        names = re.findall(r"`([^`]+)`", cells[0])
+        assert len(names) == 1, f"one dataset per row: {line}"
+        assert names[0] not in rows, f"{names[0]} listed twice"
+        rows[names[0]] = cells[1]
+        rows[names[0] + " content"] = cells[-1]
+    return rows
+
+
+def _doc_dtype_shape(col) -> str:
+    """How the docs write a column's dtype and shape: e.g. "f8 (n, P)", "enum u1 (m,)", "i8 (1,)"."""
+    from beerpong_core.store.layout import _P
+
+    if col.codes is not None:
+        dtype = "enum u1"
+    elif col.dtype is np.bool_:
+        dtype = "bool"
+    else:
+        dtype = np.dtype(col.dtype).str[1:]
+    first = {"rollout": "n", "bounce": "m", "trajectory": "k", "flags": "b"}.get(col.table)
+    if col.table == "bookkeeping":
+        first = "e" if col.name == "error" else "1"
+    dims = [first] + ["P" if t == _P else str(t) for t in col.tail]
+    return f"{dtype} ({', '.join(dims)}{',' if len(dims) == 1 else ''})"
+
+
+def test_the_docs_table_lists_exactly_the_layouts_datasets() -> None:
+    """docs/store-format.md's dataset tables are the layout's table: the same datasets (one per row), each with
+    its dtype and shape, and every column added after the first files marked as added."""
+    from beerpong_core.store.layout import BOOKKEEPING
+
+    rows = _doc_tables()
+    listed = {k for k in rows if not k.endswith(" content")}
+    layout = {c.name: c for c in (*COLUMNS, *BOOKKEEPING)}
+    assert listed == set(layout), f"docs only: {sorted(listed - set(layout))}; layout only: {sorted(set(layout) - listed)}"
+    for name, col in layout.items():
+        assert rows[name] == _doc_dtype_shape(col), f"{name}: the docs say {rows[name]!r}, the layout {_doc_dtype_shape(col)!r}"
+        assert ("Added" in rows[name + " content"]) == col.added, f"{name}: marked as added in the docs iff added"
+
+
+def test_format_doc_names_every_attribute() -> None:
+    from beerpong_core.store.schema import _ATTRS
+
+    doc = (REPO / "docs" / "store-format.md").read_text()
+    names = ["units", "description", "codes", "format", "schema_version", *_ATTRS]
     missing = [n for n in names if f"`{n}`" not in doc]
     assert not missing, f"docs/store-format.md does not describe {missing}"
     assert f"SCHEMA_VERSION = {SCHEMA_VERSION}" in doc or f"schema version {SCHEMA_VERSION}" in doc.lower()
+    attributes = doc.split("## Run `/runs/run-NNNN`: attributes", 1)[1].split("\n## ", 1)[0]
+    assert "`spec` | str | JSON object" in attributes and "Added in beerpong-core" in attributes
+
+
+def test_the_docs_list_the_export_columns() -> None:
+    from beerpong_core.store.export import _row_names
+
+    reading = (REPO / "docs" / "store-format.md").read_text().split("## Reading", 1)[1].split("\n## ", 1)[0]
+    spelled = set(re.findall(r"`([a-z0-9_]+)`", reading))
+    for trio in re.findall(r"`([a-z0-9]+_)x, _y, _z`", reading):  # "`release_x, _y, _z`"
+        spelled |= {trio + a for a in "xyz"}
+    for trio in re.findall(r"`([a-z0-9]+_v)x, _vy, _vz`", reading):  # "`release_vx, _vy, _vz`"
+        spelled |= {trio + a for a in "xyz"}
+    for trio in re.findall(r"`([a-z]+)_x, \1_y, \1_z`", reading):  # "`cup_x, cup_y, cup_z`"
+        spelled |= {f"{trio}_{a}" for a in "xyz"}
+    missing = [c for c in _row_names() if c not in spelled]
+    assert not missing, f"the export's columns {missing} are not in docs/store-format.md, Reading"
 
 
 # ---------------------------------------------------------------- crashes
@@ -470,10 +632,9 @@ def test_newer_schema_version(tmp_path: Path) -> None:
     write_run(path, [make_rollout(0)])
     with h5py.File(path, "r+") as f:
         f["runs/run-0000"].attrs["schema_version"] = SCHEMA_VERSION + 1
-    with open_store(path) as store:
-        with pytest.raises(StoreError) as exc:
-            store.runs()
-        assert_store_error(exc, "run-0000", f"schema version {SCHEMA_VERSION + 1}", "upgrade beerpong-core")
+    with pytest.raises(StoreError) as exc:  # every run is checked on open
+        open_store(path)
+    assert_store_error(exc, "run-0000", f"schema version {SCHEMA_VERSION + 1}", "upgrade beerpong-core")
     with h5py.File(path, "r+") as f:
         f.attrs["schema_version"] = SCHEMA_VERSION + 1
     with pytest.raises(StoreError) as exc:
@@ -549,9 +710,9 @@ def _corrupted(tmp_path: Path, edit) -> Path:
 def test_a_damaged_rollout_counter_is_an_error_not_a_count(tmp_path, value):
     """Readers trusted a corrupted n_complete: `bp store info` reported 1,000,000 or -5 rollouts."""
     path = _corrupted(tmp_path, lambda g, f: g["n_complete"].__setitem__(0, value))
-    with open_store(path) as store, pytest.raises(StoreError) as err:
-        store.runs()
-    assert_store_error(err, "n_complete", str(value))
+    with pytest.raises(StoreError) as err:
+        open_store(path)
+    assert_store_error(err, "run-0000", "n_complete", str(value))
 
 
 @pytest.mark.parametrize("value", [0, -1, 1.9, "1"])
@@ -562,26 +723,14 @@ def test_a_schema_version_the_format_never_had_is_refused(tmp_path, value):
     assert_store_error(err, "schema_version")
 
 
-@pytest.mark.parametrize("column, value, words", [("status", 200, ("status code 200",)),
+@pytest.mark.parametrize("column, value, words", [("status", 200, ("dataset 'status'", "status code 200")),
                                                    ("bounce_start", 10**6, ("bounce table",)),
                                                    ("flags_len", -3, ("flag table",))])
 def test_an_impossible_stored_value_is_named_not_a_traceback(tmp_path, column, value, words):
-    import h5py
-
-    def edit(g, f):
-        ds = g[column]
-        if column == "status":  # the enum dataset refuses an unknown code: rewrite it as plain bytes
-            data = ds[:].astype(np.uint8)
-            data[2] = value
-            del g[column]
-            g.create_dataset(column, data=data, maxshape=(None,), chunks=True)
-        else:
-            ds[2] = value
-
-    path = _corrupted(tmp_path, edit)
+    path = _corrupted(tmp_path, lambda g, f: g[column].__setitem__(2, value))  # an enum takes a code it lacks too
     with open_store(path) as store, pytest.raises(StoreError) as err:
         store.rollouts()
-    assert_store_error(err, "rollout 2", *words)
+    assert_store_error(err, "run-0000", "rollout 2", *words)
     if column == "status":
         with open_store(path) as store, pytest.raises(StoreError) as err:
             store.arrays()
@@ -703,3 +852,98 @@ def test_append_many_writes_nothing_of_a_batch_with_a_bad_rollout(tmp_path):
         assert run.n_rollouts == 1
     with open_store(path) as store:
         assert store.rollouts(with_trajectories=True) == [make_rollout(0)]
+
+
+# ------------------------------------------------------------- the run's spec
+def test_a_runs_spec_is_stored_and_read_back(tmp_path):
+    path = tmp_path / "s.h5"
+    spec = {"learner": "osp", "learner_settings": {"b": 0.01}, "seed": 3, "warm_start": ["a.h5"], "cup": None}
+    write_run(path, [make_rollout(0)], spec=spec)
+    write_run(path, [make_rollout(1)])
+    with open_store(path) as store:
+        with_spec, without = store.runs()
+    assert with_spec.metadata["spec"] == spec and without.metadata["spec"] is None
+    with h5py.File(path, "r") as f:  # JSON text, absent when not given (so an older reader sees nothing new)
+        assert json.loads(f["runs/run-0000"].attrs["spec"]) == spec and "spec" not in f["runs/run-0001"].attrs
+    for bad, words in ((["osp"], "spec must be a mapping"), ({"f": object()}, "spec cannot be stored as JSON")):
+        with pytest.raises(StoreError) as exc:
+            RolloutStore.create_run(tmp_path / "t.h5", **RUN_KW, spec=bad)
+        assert_store_error(exc, words)
+    assert not (tmp_path / "t.h5").exists()
+
+
+@pytest.mark.parametrize("value, words", [("[1, 2]", "JSON but not an object"), ("{", "is not JSON"),
+                                          (7, "is not a string")])
+def test_a_spec_that_is_no_json_object_is_refused(tmp_path, value, words):
+    path = _corrupted(tmp_path, lambda g, f: g.attrs.__setitem__("spec", value))
+    with pytest.raises(StoreError) as exc:
+        open_store(path)
+    assert_store_error(exc, "run run-0000", "attribute 'spec'", words)
+
+
+# ------------------------------------------------------------- checksums
+def without_checksums(src: Path, dst: Path) -> None:
+    """``src`` as the writer wrote stores before the checksums: the same datasets, chunks and gzip'd trajectory,
+    no Fletcher-32, text attributes as variable-length strings."""
+
+    def text(v):
+        return v.decode() if isinstance(v, bytes) else v
+
+    with h5py.File(src, "r") as a, h5py.File(dst, "w", libver=("v110", "latest")) as b:
+        for k, v in a.attrs.items():
+            b.attrs[k] = text(v)
+        runs = b.create_group("runs")
+        for name, g in a["runs"].items():
+            h = runs.create_group(name)
+            for k, v in g.attrs.items():
+                h.attrs[k] = text(v)
+            for dname, ds in g.items():
+                gz = {"compression": "gzip", "compression_opts": 4, "shuffle": True} if ds.compression else {}
+                new = h.create_dataset(dname, data=ds[()], maxshape=ds.maxshape, chunks=ds.chunks, dtype=ds.dtype, **gz)
+                for k, v in ds.attrs.items():
+                    new.attrs[k] = text(v)
+
+
+def test_a_store_written_before_the_checksums_reads_as_before_and_says_it_has_none(tmp_path):
+    new, old = tmp_path / "new.h5", tmp_path / "old.h5"
+    rollouts = [make_rollout(i) for i in range(6)]
+    write_run(new, rollouts, spec={"seed": 1})
+    without_checksums(new, old)
+    with open_store(new) as a, open_store(old) as b:
+        assert [(r.run_id, r.metadata, r.n_rollouts, r.closed) for r in a.runs()] == \
+               [(r.run_id, r.metadata, r.n_rollouts, r.closed) for r in b.runs()]
+        assert b.rollouts(with_trajectories=True) == rollouts
+        assert [r.checksums for r in a.runs()] == [True] and [r.checksums for r in b.runs()] == [False]
+    from click.testing import CliRunner
+
+    from beerpong_core.cli import cli
+
+    states = {p: [r["state"] for r in json.loads(CliRunner().invoke(cli, ["store", "info", str(p), "--json"]).stdout)["runs"]]
+              for p in (new, old)}
+    assert states == {new: ["closed"], old: ["closed, no checksums"]}
+
+
+def _flip_in_chunk(path: Path, dataset: str, byte: int = 3) -> None:
+    """Change one byte of the first chunk of ``dataset`` of run-0000, as a damaged disk or copy would."""
+    with h5py.File(path, "r") as f:
+        offset = f["runs/run-0000"][dataset].id.get_chunk_info(0).byte_offset
+    data = bytearray(path.read_bytes())
+    data[offset + byte] ^= 0x10
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("dataset", ["reward", "parameters", "bounces_position", "flags_json", "trajectory"])
+def test_a_changed_byte_of_data_is_an_error_naming_run_and_dataset_not_a_number(tmp_path, dataset):
+    """Before: a flipped byte read as a cup z of 8e-290, a parameter 0.1449 for 0.1415, an end time of 0.128 s."""
+    path, old = tmp_path / "s.h5", tmp_path / "old.h5"
+    rollouts = [make_rollout(i) for i in range(6)]
+    write_run(path, rollouts)
+    without_checksums(path, old)
+    _flip_in_chunk(path, dataset)
+    with open_store(path) as store, pytest.raises(StoreError) as exc:
+        store.rollouts(with_trajectories=True)
+    assert_store_error(exc, "run run-0000", f"dataset {dataset!r}", "Fletcher-32 checksum")
+    if dataset in ("reward", "parameters"):  # without checksums the same byte is silently another number
+        _flip_in_chunk(old, dataset, byte=3 if dataset == "parameters" else 1)
+        with open_store(old) as store:
+            assert store.rollouts(with_trajectories=True) != rollouts

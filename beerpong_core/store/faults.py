@@ -35,9 +35,10 @@ _ABANDONED: list = []  # handles of files whose writes failed (RunWriter._abando
 def _disk_error(exc: BaseException, what: str, then: str) -> StoreError:
     """A failed HDF5 write as one line: which limit stopped it (from the errno in HDF5's message), and the fix."""
     text = str(exc)
-    if "errno = 28" in text or "No space left" in text:
+    errno = getattr(exc, "errno", None)
+    if "errno = 28" in text or "No space left" in text or errno == 28:
         why, fix = "the disk is full", "free disk space (or give --out a file on another disk), "
-    elif "errno = 27" in text or "File too large" in text:
+    elif "errno = 27" in text or "File too large" in text or errno == 27:
         why, fix = ("the file reached the size limit of this process (ulimit -f) or its file system",
                     "raise the limit (or give --out a file on another file system), ")
     else:
@@ -69,8 +70,9 @@ class _Corrupt(Exception):
 
 
 def _damaged(path: Path, exc: BaseException) -> StoreError:
+    text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)  # (KeyError's str quotes)
     return StoreError(
-        f"{path} is damaged: {exc}",
+        f"{path} is damaged: {text}",
         f"if its writer was killed while creating a run, run `{_REPAIR_COMMAND.format(path=path)}`; "
         "otherwise restore the file from a copy",
     )

@@ -2,7 +2,7 @@
 
 Before h5py sees a file: that it exists, carries the HDF5 signature and is
 not shorter than its superblock says (a truncated copy; a writer's failed last
-write passes).  Opening it for reading (SWMR) or for adding a run, with h5py's
+write passes).  Opening it for reading (SWMR while a writer holds it, else plainly) or for adding a run, with h5py's
 open errors sorted into StoreErrors that say what to do, and the check of its
 root attributes.  Before writing: room on the disk and under the file size
 limit, and the removal of temporary files of writers killed while creating a store.
@@ -18,6 +18,7 @@ import h5py
 
 from ..errors import StoreError
 from .faults import _H5_ERRORS, _damaged, _repair_fix
+from .hdf5 import open_swmr_read
 from .layout import FORMAT, _LIBVER, _attr_str, _check_schema
 from .lock import _WriterLock
 
@@ -135,9 +136,9 @@ def _stopped_writing(path: Path, missing: int) -> bool:
 def _require_complete(path: Path) -> None:
     """StoreError if ``path`` is shorter than its superblock says (a truncated copy, a file cut short).
 
-    Readers open stores with ``swmr=True``, which skips HDF5's own
-    end-of-file check: on a truncated file h5py then hangs or reads a part of
-    it silently.  Live writers' files pass (measured: 4,598 checks while FD
+    A SWMR reader (of a store a writer holds, or one a killed writer left) skips
+    HDF5's own end-of-file check: on a truncated file h5py then hangs or reads
+    a part of it silently.  Live writers' files pass (measured: 4,598 checks while FD
     runs were written, and 8 files of killed writers, none shorter than its
     superblock); a writer whose last write failed (a full disk) leaves a file
     short by that write, which :func:`_stopped_writing` lets through.
@@ -166,7 +167,12 @@ def _check_root(f: h5py.File, path: Path) -> int:
             "pass a file written by beerpong, or a new file name to create a store",
         )
     version = _check_schema(f.attrs["schema_version"], f"{path}")
-    runs = f.get("runs")
+    if not f.id.links.exists(b"runs"):  # (not f.get: it answers None when HDF5 fails to read /runs)
+        return version
+    if f.id.links.get_info(b"runs").type != h5py.h5l.TYPE_HARD:
+        raise StoreError(f"{path}: /runs is a link to elsewhere, not the group of runs the writer writes",
+                         "restore the file from a copy: it was damaged, or not written by beerpong")
+    runs = f["runs"]
     if runs is not None and not isinstance(runs, h5py.Group):
         raise StoreError(
             f"{path} has the store's root attributes, but its /runs is a {type(runs).__name__.lower()}, not a group "
@@ -216,11 +222,29 @@ def _open_error(path: Path, kind: str, exc: OSError) -> StoreError:
 
 
 def _open_for_read(path: Path, wait: float) -> h5py.File:
-    """Open ``path`` read-only in SWMR mode, waiting up to ``wait`` s while a writer is creating a run."""
+    """Open ``path`` read-only: in SWMR mode while a writer holds it (the writer lock says so), else plainly.
+
+    A plain reader sees a file that no one changes and retries nothing; a SWMR reader retries a read of metadata
+    whose checksum fails (the writer may be mid-write), at most :data:`~.hdf5.SWMR_METADATA_READ_ATTEMPTS` times,
+    so a damaged file is an error within a second, never a hang.  A file whose SWMR writer was killed or stopped
+    by a full disk (its flags still set, the lock free) is read in SWMR mode too, so that reading it writes
+    nothing to it.  While a writer
+    is creating a run (a short moment in which the file cannot be read) this waits up to ``wait`` s.
+    """
     deadline = time.monotonic() + wait
     while True:
+        writer = _WriterLock.held_elsewhere(path)
         try:
-            return h5py.File(path, "r", swmr=True)
+            if writer:
+                return open_swmr_read(path)
+            try:
+                return h5py.File(path, "r")
+            except OSError as exc:
+                # A killed SWMR writer's flags, or a file its writer's last write left short (a full disk, which
+                # _require_complete let through): both are read in SWMR mode, as they are, never repaired.
+                if _classify_open_error(exc) not in ("flags", "truncated"):
+                    raise
+                return open_swmr_read(path)  # "not ... for SWMR writing": a writer killed before SWMR mode
         except OSError as exc:
             kind = _classify_open_error(exc)
             transient = kind == "locked" or (kind == "flags" and _WriterLock.held_elsewhere(path))
@@ -244,7 +268,7 @@ def _check_store(f: h5py.File, path: Path) -> int:
     except StoreError:
         f.close()
         raise
-    except _H5_ERRORS as exc:
+    except (*_H5_ERRORS, TypeError) as exc:  # TypeError: an attribute of a type h5py cannot read
         f.close()
         raise _damaged(path, exc) from None
 

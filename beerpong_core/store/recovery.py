@@ -24,20 +24,8 @@ from .files import (
     _require_complete,
     _require_hdf5,
 )
+from .hdf5 import hdf5_function
 from .lock import _WriterLock
-
-
-def _hdf5_function(name: str, argtypes: list[Any]) -> Any:
-    """A function of the HDF5 library h5py is using, via ctypes.
-
-    ``dlsym`` on h5py's own extension module resolves through its dependencies
-    to the very libhdf5 h5py loaded, so HDF5 ids from h5py are valid here.
-    """
-    lib = ctypes.CDLL(h5py.h5f.__file__)
-    func = getattr(lib, name)
-    func.argtypes = argtypes
-    func.restype = ctypes.c_int
-    return func
 
 
 def _clear_status_flags(path: Path) -> None:
@@ -48,10 +36,10 @@ def _clear_status_flags(path: Path) -> None:
     to that size, losing the rollouts (measured: 10175 -> 447 bytes).
     """
     hid = ctypes.c_int64
-    h5p_set = _hdf5_function("H5Pset", [hid, ctypes.c_char_p, ctypes.c_void_p])
-    h5p_exist = _hdf5_function("H5Pexist", [hid, ctypes.c_char_p])
-    h5p_get_size = _hdf5_function("H5Pget_size", [hid, ctypes.c_char_p, ctypes.POINTER(ctypes.c_size_t)])
-    h5f_increment_filesize = _hdf5_function("H5Fincrement_filesize", [hid, ctypes.c_uint64])
+    h5p_set = hdf5_function("H5Pset", [hid, ctypes.c_char_p, ctypes.c_void_p])
+    h5p_exist = hdf5_function("H5Pexist", [hid, ctypes.c_char_p])
+    h5p_get_size = hdf5_function("H5Pget_size", [hid, ctypes.c_char_p, ctypes.POINTER(ctypes.c_size_t)])
+    h5f_increment_filesize = hdf5_function("H5Fincrement_filesize", [hid, ctypes.c_uint64])
     fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
     # Private file-access properties h5clear itself sets (HDF5 >= 1.10.2).
     for prop in (b"clear_status_flags", b"skip_eof_check"):

@@ -39,31 +39,35 @@ from .files import (
     _require_room,
 )
 from .layout import (
-    BODY_NAMES,
+    BOOKKEEPING,
+    COLUMNS,
     FORMAT,
+    ROLLOUT_COLUMNS,
     SCHEMA_VERSION,
-    STATUS_NAMES,
     _BODY_CODE,
     _CHUNK_ROWS,
     _CLOSED,
     _CLOSED_NORMALLY,
-    _COLUMNS,
     _ENDED_BY_ERROR,
     _ERROR,
+    _ERROR_BYTES,
     _LIBVER,
     _N_COMPLETE,
     _P,
-    _STATUS_CODE,
     _TABLE_ROWS,
     _attr_str,
     _run_id,
     _run_index,
     _to_json,
     config_hash,
+    dataset_options,
+    text_attr,
 )
 from .lock import _WriterLock
-from .reader import StoreReader, open_store
 from .recovery import repair
+
+
+_CODE = {c.name: {name: code for code, name in enumerate(c.codes)} for c in ROLLOUT_COLUMNS if c.codes is not None}
 
 
 def _validate_name(value: Any, what: str) -> str:
@@ -89,7 +93,7 @@ class RunWriter:
         self.n_params = n_params
         self.recovered = False  # the file was left by a killed writer and recovered before this run (create_run)
         self._failed: StoreError | None = None  # a write failed (a full disk): nothing more is written
-        self._ds: dict[str, h5py.Dataset] = {c.name: group[c.name] for c in _COLUMNS}
+        self._ds: dict[str, h5py.Dataset] = {c.name: group[c.name] for c in COLUMNS}
         self._n_complete: h5py.Dataset = group[_N_COMPLETE]  # (1,) int64
         self._closed: h5py.Dataset = group[_CLOSED]  # (1,) uint8
         # Rows in use of each table; the datasets may be longer after a failed append.
@@ -163,39 +167,21 @@ class RunWriter:
                 f"{rollout.parameters.size} for this policy",
             )
         self._refuse_impossible(rollout)
-        status = _STATUS_CODE[rollout.status]
         bodies = np.array([_BODY_CODE[b.body] for b in rollout.bounces], dtype=np.uint8)  # (n_bounces,)
         bounce_times = np.array([b.time for b in rollout.bounces], dtype=np.float64)  # (n_bounces,)
         bounce_pos = np.array([b.position for b in rollout.bounces], dtype=np.float64).reshape(-1, 3)  # (n_bounces, 3)
         flags = np.frombuffer(json.dumps(list(rollout.flags), ensure_ascii=True).encode("ascii"), dtype=np.uint8)
         traj = rollout.ball_trajectory  # (k, 4) float32 or None
-        values: dict[str, Any] = {
-            "parameters": rollout.parameters,
-            "cup_position": rollout.cup_position,
-            "reward": rollout.reward,
-            "delta": rollout.delta,
-            "dist2_bottom": rollout.dist2_bottom,
-            "dist2_mid": rollout.dist2_mid,
-            "dist2_top": rollout.dist2_top,
-            "d2": rollout.d2,
-            "n_bounces": rollout.n_bounces,
-            "bounce_start": rows["bounce"],
-            "success": rollout.success,
-            "status": status,
-            "release_time": rollout.release_time,
-            "release_position": rollout.release_position,
-            "release_velocity": rollout.release_velocity,
-            "final_position": rollout.final_position,
-            "end_time": rollout.end_time,
-            "peak_torque_ratio": rollout.peak_torque_ratio,
-            "saturated_time": rollout.saturated_time,
-            "flags_start": rows["flags"],
-            "flags_len": flags.size,
-            "iteration": iteration,
-            "sample": sample,
-            "traj_start": -1 if traj is None else rows["trajectory"],
-            "traj_len": 0 if traj is None else traj.shape[0],
-        }
+        values: dict[str, Any] = {}
+        for col in ROLLOUT_COLUMNS:  # the record's fields and derived values as the layout lists them
+            if col.role in ("field", "derived"):
+                value = getattr(rollout, col.name)
+                values[col.name] = _CODE[col.name][value] if col.codes is not None else value
+        values.update(
+            bounce_start=rows["bounce"], flags_start=rows["flags"], flags_len=flags.size,
+            traj_start=-1 if traj is None else rows["trajectory"], traj_len=0 if traj is None else traj.shape[0],
+            iteration=iteration, sample=sample,
+        )
         rows["rollout"] += 1
         rows["bounce"] += len(bodies)
         rows["trajectory"] += 0 if traj is None else traj.shape[0]
@@ -251,7 +237,7 @@ class RunWriter:
             return
         try:
             if error is not None and _ERROR in self._group:
-                message = np.frombuffer(error.encode("utf-8")[:10_000], dtype=np.uint8)
+                message = np.frombuffer(error.encode("utf-8")[:_ERROR_BYTES], dtype=np.uint8)
                 ds = self._group[_ERROR]
                 ds.resize(message.size, axis=0)
                 ds[:] = message
@@ -301,34 +287,25 @@ def _create_run_group(f: h5py.File, attrs: Mapping[str, Any], n_params: int) -> 
     used = [i for i in (_run_index(name) for name in runs) if i is not None]
     group = runs.create_group(_run_id(max(used, default=-1) + 1))
     for key, value in attrs.items():
-        group.attrs[key] = value
-    for col in _COLUMNS:
+        group.attrs[key] = text_attr(value) if isinstance(value, str) else value
+    for col in COLUMNS:
         tail = tuple(n_params if t == _P else t for t in col.tail)
-        extra: dict[str, Any] = {}
-        if col.table == "trajectory":
-            extra = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
         ds = group.create_dataset(
             col.name, shape=(0, *tail), maxshape=(None, *tail), chunks=(_CHUNK_ROWS[col.table], *tail),
-            dtype=col.dtype, **extra,
+            dtype=col.dtype, **dataset_options(col),
         )
-        ds.attrs["units"] = col.units
-        ds.attrs["description"] = col.description
-        ds.attrs["rows"] = _TABLE_ROWS[col.table]
-        if col.name == "status":
-            ds.attrs["codes"] = json.dumps(list(STATUS_NAMES))
-        elif col.name == "bounces_body":
-            ds.attrs["codes"] = json.dumps(list(BODY_NAMES))
+        ds.attrs["units"] = text_attr(col.units)
+        ds.attrs["description"] = text_attr(col.description)
+        ds.attrs["rows"] = text_attr(_TABLE_ROWS[col.table])
+        if col.codes is not None:
+            ds.attrs["codes"] = text_attr(json.dumps(list(col.codes)))
     # The counters last: a run group is complete once n_complete exists.
-    error = group.create_dataset(_ERROR, shape=(0,), maxshape=(None,), chunks=(256,), dtype="u1")
-    error.attrs["units"] = "UTF-8 bytes"
-    error.attrs["description"] = "the message of the error that ended the run (closed = 2); empty otherwise"
-    closed = group.create_dataset(_CLOSED, shape=(1,), maxshape=(1,), chunks=(1,), dtype="u1")
-    closed.attrs["units"] = "code"
-    closed.attrs["description"] = ("1 once the writer closed the run normally; 2 if an error ended it (message in "
-                                   "'error'); 0 while written or after a crash")
-    done = group.create_dataset(_N_COMPLETE, shape=(1,), maxshape=(1,), chunks=(1,), dtype="i8")
-    done.attrs["units"] = "count"
-    done.attrs["description"] = "rows of the per-rollout datasets that are complete; read only these"
+    for col in sorted(BOOKKEEPING, key=lambda c: c.name == _N_COMPLETE):
+        one = col.name != _ERROR  # n_complete and closed: shape (1,); error: (k,)
+        ds = group.create_dataset(col.name, shape=(1,) if one else (0,), maxshape=(1,) if one else (None,),
+                                  chunks=(1,) if one else (256,), dtype=col.dtype, **dataset_options(col))
+        ds.attrs["units"] = text_attr(col.units)
+        ds.attrs["description"] = text_attr(col.description)
     return group
 
 
@@ -348,7 +325,7 @@ def _publish(tmp: Path, path: Path) -> None:
 
 
 class RolloutStore:
-    """Entry points of the store: :meth:`create_run`, :meth:`open` and :meth:`repair`."""
+    """Where runs are written: :meth:`create_run` (reading is :func:`~.reader.open_store`, recovery :func:`repair`)."""
 
     @staticmethod
     def create_run(
@@ -364,6 +341,7 @@ class RolloutStore:
         extra: Mapping[str, Any] | None = None,
         n_params: int = N_PARAMS,
         wait: float = 5.0,
+        spec: Mapping[str, Any] | None = None,
     ) -> RunWriter:
         """Start a new run in the store at ``path`` (created if missing) and return its writer.
 
@@ -372,7 +350,9 @@ class RolloutStore:
         ``n_params`` is the length of every rollout's parameter vector in this
         run.  ``wait`` (s) is how long to wait for readers holding the file
         open to close it before giving up.  Only one writer may write a file at
-        a time.
+        a time.  ``spec``: what the run was asked to be (the experiment's run
+        spec as a JSON-able dict), stored as the run's ``spec`` attribute and
+        read back as ``RunInfo.metadata["spec"]`` (None when not given).
         """
         p = Path(path)
         if operator.index(n_params) < 1:
@@ -393,6 +373,11 @@ class RolloutStore:
             "n_params": int(n_params),
             "extra": _to_json({} if extra is None else extra, "extra"),
         }
+        if spec is not None:
+            if not isinstance(spec, Mapping):
+                raise StoreError(f"spec must be a mapping (a run spec's dict), got {type(spec).__name__}",
+                                 "pass the spec as a dict, e.g. RunSpec.to_dict()")
+            attrs["spec"] = _to_json(spec, "spec")
         if seed is not None:
             try:
                 attrs["seed"] = np.int64(operator.index(seed))
@@ -439,9 +424,10 @@ class RolloutStore:
             lock.acquire(fd)
             try:
                 f = h5py.File(tmp, "w", libver=_LIBVER)
-                f.attrs["format"] = FORMAT
+                f.attrs["format"] = text_attr(FORMAT)
                 f.attrs["schema_version"] = SCHEMA_VERSION
-                f.attrs["description"] = "beerpong rollout store; layout: docs/store-format.md of beerpong-core"
+                f.attrs["description"] = text_attr("beerpong rollout store; layout: docs/store-format.md of "
+                                                   "beerpong-core")
             except (OSError, RuntimeError) as exc:
                 lock.release()
                 tmp.unlink(missing_ok=True)
@@ -476,13 +462,3 @@ class RolloutStore:
         writer = RunWriter(f, group, lock, p, int(n_params))
         writer.recovered = recovered
         return writer
-
-    @staticmethod
-    def open(path: str | os.PathLike[str], *, wait: float = 5.0) -> "StoreReader":
-        """Same as :func:`open_store`."""
-        return open_store(path, wait=wait)
-
-    @staticmethod
-    def repair(path: str | os.PathLike[str]) -> bool:
-        """Same as :func:`repair`."""
-        return repair(path)
