@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_first_throw.py --out benchmarks/results/first_throw.json
+    python benchmarks/bench_first_throw.py --out first_throw.json
 
 Each run is a new process with an empty GP-fit cache of its own (``BEERPONG_CACHE_DIR``), so it
 measures a first run on a fresh machine: the imports, building the simulator, loading the store,
@@ -24,7 +24,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from report import machine, save
+
+from beerpong_core.bench.results import environment
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -82,8 +83,10 @@ def main() -> int:
                "median_wall_s": float(np.median([r["wall_s"] for r in rows])), "within_3s": sum(f <= 3.0 for f in first),
                "runs": len(rows)}
     print(json.dumps(summary, indent=1))
-    save(args.out, {"benchmark": "first_throw", "store": args.store, "seed": args.seed, "shipped_fits": not args.no_shipped,
-                    "machine": machine(), "runs": rows, "summary": summary})
+    if args.out:
+        result = {"benchmark": "first_throw", "store": args.store, "seed": args.seed, "shipped_fits": not args.no_shipped,
+                  "environment": environment([sys.executable, *sys.argv]), "runs": rows, "summary": summary}
+        Path(args.out).write_text(json.dumps(result, indent=1))
     return 0
 
 

@@ -8,7 +8,7 @@ separately.  Data are synthetic and smooth.
 
 Run::
 
-    PYTHONPATH=plugins/learners python benchmarks/bench_gp.py [--reps 20]
+    python benchmarks/bench_gp.py [--reps 20]
 """
 
 from __future__ import annotations
@@ -18,16 +18,12 @@ import copy
 import os
 import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "plugins" / "learners"))
-
-from beerpong_learners.gp import GaussianProcess  # noqa: E402
-from beerpong_learners.osp_objective import plan  # noqa: E402
+from beerpong_learners.gp import GaussianProcess
+from beerpong_learners.osp_objective import plan
 
 BUDGET_S = 0.5
 

@@ -20,8 +20,11 @@ import statistics
 import sys
 import time
 
+from pathlib import Path
+
 import numpy as np
-from report import machine, save
+
+from beerpong_core.bench.results import environment
 
 BUDGET_S = 0.5
 
@@ -61,7 +64,7 @@ def main() -> int:
         (refit if will_refit else data_only).append(time.perf_counter() - t0)
     every = refit + data_only
     result = {
-        "machine": machine(),
+        "environment": environment([sys.executable, *sys.argv]),
         "args": vars(args), "first_ask_s": round(first, 3),
         "median_step_s": round(statistics.median(every), 4),
         "median_refit_step_s": round(statistics.median(refit), 4) if refit else None,
@@ -70,7 +73,8 @@ def main() -> int:
         "within_budget": statistics.median(every) <= BUDGET_S,
     }
     print(json.dumps(result, indent=1))
-    save(args.out, result)
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1))
     return 0
 
 

@@ -4,7 +4,10 @@ What is checked: a small bench writes every output (store, summary,
 figures, report), and ``--quick`` is the miniature it says; the rollouts are identical, compared with ``==``, with 1
 and 2 workers and after a bench killed with SIGKILL and resumed; the
 summary of the resumed bench equals the uninterrupted one's; ``bp bench
-report`` rebuilds it from the store alone; mistakes are clean errors.
+report`` rebuilds it from the store alone; mistakes are clean errors; ``bp
+bench run`` benchmarks a third-party learner (examples/beerpong-cmaes) on a
+third-party scenario, its cup moves read from the store, and every stored
+trial reruns bit for bit from the run spec it carries.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import json
 import os
 import signal
 import subprocess
+import threading
 import sys
 import time
 from pathlib import Path
@@ -36,9 +40,9 @@ def trials_of(store_path: Path) -> dict[str, list]:
     out = {}
     with open_store(store_path) as store:
         for run in store.runs():
-            bench = run.metadata["extra"]["bench"]["trial"]
+            trial = run.metadata["extra"]["bench"]["trial"]
             if run.closed:
-                out[f"{bench['kind']}/{bench['learner']}/{bench['index']}"] = store.rollouts(run=run.run_id)
+                out[f"{trial['spec']['learner']}/{trial['index']}"] = store.rollouts(run=run.run_id)
     return out
 
 
@@ -54,7 +58,9 @@ def test_quick_is_a_miniature_of_the_protocol():
     spec = quick_spec("static")
     trials = spec.trials_list()
     assert len(trials) == 18 and {t.learner for t in trials} == {"fd", "power", "osp"}
-    assert {t.learner: t.n_updates for t in trials} == {"fd": 8, "power": 10, "osp": 25}
+    assert {t.learner: t.spec.budget for t in trials} == {"fd": ("updates", 8), "power": ("updates", 10),
+                                                           "osp": ("updates", 25)}
+    assert {t.spec.scenario for t in trials} == {"static"} and {t.seed for t in trials} == set(range(6))
     by_learner = {name: [t.cup for t in trials if t.learner == name] for name in ("fd", "power", "osp")}
     assert by_learner["fd"] == by_learner["power"] == by_learner["osp"] and len(set(by_learner["fd"])) == 6
     assert all(2.0 <= c <= 3.7 for c in by_learner["fd"])
@@ -74,6 +80,12 @@ def test_static_bench_writes_store_summary_figures_and_report(tmp_path, subproce
         assert s["trials_done"] == 2 and s["rollouts"] == n and len(s["success_fraction"]) == n
         assert all(0.0 <= x <= 1.0 for x in s["reward_mean"])
         assert [t["cup"] for t in s["trials"]] == [t["cup"] for t in summary["learners"]["fd"]["trials"]]
+        # the policy (theta_ without exploration) thrown after every update, until it succeeds: at an update's end
+        assert s["policy_measured"] and s["policy_succeeded"] == sum(t["first_policy_success"] is not None
+                                                                    for t in s["trials"])
+        batch = {"fd": 20, "power": 10, "osp": 1}[name]
+        assert all(t["first_policy_success"] is None or t["first_policy_success"] % batch == 0 for t in s["trials"])
+    assert "after_move" not in summary["learners"]["osp"]  # the cup stays: figure 5, no statistics of moves
     assert json.loads((out / "summary.json").read_text())["learners"] == summary["learners"]
     for png in ("fig5_reward.png", "fig5_success.png", "fig5_first_success.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / png).stat().st_size > 10_000
@@ -92,7 +104,7 @@ def test_same_rollouts_with_one_or_two_workers_an_existing_cluster_and_after_a_k
     b = bp("bench", "static", *SMALL, "--workers", "2", "--out", two, "--json", env=subprocess_env)
     assert b.returncode == 0, b.stderr
     ra, rb = trials_of(one / "rollouts.h5"), trials_of(two / "rollouts.h5")
-    assert set(ra) == {"static/fd/0", "static/fd/1", "static/osp/0", "static/osp/1"}
+    assert set(ra) == {"fd/0", "fd/1", "osp/0", "osp/1"}
     assert ra == rb  # Rollout ==: every field, bit for bit
     assert comparable(json.loads(a.stdout)) == comparable(json.loads(b.stdout))
     # stderr a pipe: the rollouts as the workers throw them (fd 2 x 20, osp 2 x 6), not only a line per trial
@@ -170,7 +182,7 @@ def test_same_rollouts_with_one_or_two_workers_an_existing_cluster_and_after_a_k
     (["static", "--resume"], "--resume needs --out"),
     (["shifting", "--warm-start", "missing.h5"], "does not exist"),
     (["report", "."], "holds no bench"),
-    (["static", "--cups", "2.5", "--cups", "far"], "--cups 'far' is neither a distance in metres nor 'random'"),
+    (["static", "--cups", "2.5", "--cups", "far"], "--cups 'far' is not a distance in metres"),
 ])
 def test_bench_mistakes_are_clean_errors(args, fragment, tmp_path, subprocess_env):
     result = subprocess.run([sys.executable, "-m", "beerpong_core.cli", "bench", *args], capture_output=True,
@@ -179,13 +191,47 @@ def test_bench_mistakes_are_clean_errors(args, fragment, tmp_path, subprocess_en
     assert fragment in result.stderr and "Traceback" not in result.stderr
 
 
-def test_a_resume_with_another_protocol_is_refused(tmp_path, subprocess_env):
+@pytest.mark.parametrize("args, fragment", [
+    (["--scenario", "static"], "Missing option '--learners'"),
+    (["--learners", "osp", "--scenario", "nope"], "no scenario named 'nope'"),
+    (["--learners", "osp", "--scenario", "shifting", "--scenario-set", "evry=3"], "did you mean 'every'"),
+    (["--learners", "osp", "--sim-set", "air_drgg=true"], "did you mean 'air_drag'"),
+    (["--learners", "osp,fd", "--budget-updates", "osp=2", "--budget-rollouts", "osp=9"], "budgeted twice"),
+    (["--learners", "osp", "--budget-rollouts", "osp=many"], "is not LEARNER=N or N"),
+    (["--learners", "osp", "--budget-rollouts", "fd=5"], "--budget-rollouts names 'fd', which is not among"),
+    (["--learners", "osp", "--cup-range", "3"], "--cup-range '3' is not LOW:HIGH"),
+    (["--learners", "osp", "--cup-range", "3:2"], "is not a range of distances"),
+    (["--learners", "osp", "--cups", "none", "--cups", "2.5"], "--cups 'none' is not a distance in metres (nor, given alone, 'random' or 'none')"),
+])
+def test_bench_run_mistakes_are_one_line_before_anything_starts(args, fragment, tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from beerpong_core.cli import cli
+    from beerpong_core.testing import assert_user_error
+
+    monkeypatch.chdir(tmp_path)
+    assert_user_error(CliRunner().invoke(cli, ["bench", "run", *args]), fragment)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_resume_with_another_protocol_or_of_another_version_is_refused(tmp_path, subprocess_env):
+    from beerpong_core.bench.spec import paper_static
+
     out = tmp_path / "b"
     out.mkdir()
+    (out / "bench.json").write_text(json.dumps(paper_static(("fd",), trials=7).to_dict()))
+    result = bp("bench", "static", "--learners", "fd", "--trials", "2", "--out", out, "--resume", env=subprocess_env)
+    assert result.returncode == 2 and "holds another bench (static, learners fd, 7 trials)" in result.stderr, \
+        result.stderr
+    # a bench.json of the form before benches were specs of any scenario
     (out / "bench.json").write_text(json.dumps({"kind": "static", "learners": ["fd"], "trials": 7, "cups": None,
                                                 "cup_range": [2.0, 3.7], "seed": 0, "budget_updates": {}}))
-    result = bp("bench", "static", "--learners", "fd", "--trials", "2", "--out", out, "--resume", env=subprocess_env)
-    assert result.returncode == 2 and "holds another bench" in result.stderr, result.stderr
+    for args in (["static", "--learners", "fd", "--trials", "7", "--out", out, "--resume"], ["report", out]):
+        (out / "rollouts.h5").touch()
+        result = bp("bench", *args, env=subprocess_env)
+        assert result.returncode == 2 and "not a bench protocol of this beerpong version" in result.stderr, \
+            result.stderr
+        assert "Traceback" not in result.stderr
 
 
 def test_a_resume_of_a_directory_without_a_bench_is_refused(tmp_path, subprocess_env):
@@ -214,10 +260,8 @@ def _a_worker_started(proc: subprocess.Popen) -> bool:
         return False
 
 
-def _stderr_lines(proc: subprocess.Popen) -> tuple[list[str], "threading.Thread"]:
+def _stderr_lines(proc: subprocess.Popen) -> tuple[list[str], threading.Thread]:
     """Read ``proc``'s stderr line by line in a thread, as it comes: (the lines so far, the thread)."""
-    import threading
-
     lines: list[str] = []
 
     def read() -> None:
@@ -294,5 +338,89 @@ def test_quick_shifting_bench_marks_the_moves_and_counts_the_first_throws_after_
 def test_cups_random_is_the_default_protocol():
     from beerpong_core.cli.bench import _cups
 
-    assert _cups(()) is None and _cups(("random",)) is None and _cups(("Random",)) is None
-    assert _cups(("2.5", "3.1")) == (2.5, 3.1)
+    assert _cups(()) == "random" and _cups(("random",)) == "random" and _cups(("Random",)) == "random"
+    assert _cups(("none",)) == "none" and _cups(("2.5", "3.1")) == (2.5, 3.1)
+
+
+def test_the_presets_are_benches_of_a_scenario_with_the_paper_s_budgets():
+    """bp bench static and shifting as bp bench run specs: the trials are the run specs they always were."""
+    from beerpong_core.bench.spec import PAPER_UPDATES, BenchSpec, paper_shifting, paper_static
+    from beerpong_core.spec import RunSpec
+
+    static = paper_static()
+    assert static.budgets == {name: {"updates": n} for name, n in PAPER_UPDATES.items()}
+    trial = static.trials_list()[0]
+    assert trial.key == "fd/0" and trial.spec == RunSpec(learner="fd", cup=trial.cup, seed=0, updates=30)
+    assert BenchSpec(learners=("fd", "power", "osp"), cup_range=(2.0, 3.7)).fingerprint() == static.fingerprint()
+    shifting = paper_shifting(("osp", "power"), trials=3, every=5, rollouts=20)
+    assert [t.spec for t in shifting.trials_list()[-1:]] == [RunSpec(
+        learner="power", scenario="shifting", scenario_settings={"every": 5, "draw_first": True}, seed=2,
+        rollouts=20)]
+    assert BenchSpec.from_dict(json.loads(json.dumps(shifting.to_dict()))) == shifting
+
+
+# a third-party scenario, registered by a test plugin: the cup goes to `far` and back every `every` rollouts
+SEESAW = """
+from beerpong_core.hookspecs import hookimpl
+
+
+class Seesaw:
+    name = "seesaw"
+    options = {"every": int, "far": float}
+
+    def __init__(self, cup, cup_range, seed, every=4, far=3.2):
+        self.cup, self.every, self.far = float(cup), int(every), float(far)
+
+    def cup_distance(self, k):
+        return self.cup if (k // self.every) % 2 == 0 else self.far
+
+    def config(self):
+        return {"cup": self.cup, "every": self.every, "far": self.far}
+
+
+@hookimpl
+def bp_register_scenarios(register):
+    register("seesaw", Seesaw, description="the cup to a far distance and back")
+"""
+
+
+def test_a_third_party_learner_on_a_third_party_scenario_with_figures_report_and_reruns(tmp_path):
+    """examples/beerpong-cmaes's learner on the test plugin's scenario: nothing in core names either.  The cup's moves
+    come from the stored cups (figure 6's statistics), and every stored trial reruns bit for bit from its spec."""
+    from test_plugins import bp as bp_with, fake_distribution
+
+    root = fake_distribution(tmp_path / "site", "beerpong-seesaw", "0.1", {"seesaw": "seesaw_mod"},
+                             {"seesaw_mod": SEESAW})
+    out = tmp_path / "bench"
+    result = bp_with(["bench", "run", "--learners", "cmaes", "--scenario", "seesaw", "--scenario-set", "every=3",
+                      "--cups", "2.4", "--cups", "2.6", "--trials", "2", "--budget-rollouts", "9",
+                      "--set", "cmaes.popsize=3", "--workers", "1", "--out", str(out), "--json"], root, timeout=300)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["kind"] == "seesaw" and summary["stored_trials"] == 2
+    s = summary["learners"]["cmaes"]
+    assert s["trials_done"] == 2 and s["rollouts"] == 9 and s["policy_measured"]
+    assert [t["cup"] for t in s["trials"]] == [2.4, 2.6] and [t["seed"] for t in s["trials"]] == [0, 1]
+    assert s["cups"] == [[c] * 3 + [3.2] * 3 + [c] * 3 for c in (2.4, 2.6)]  # the distances, rollout by rollout
+    # the moves at rollouts 3 (first half) and 6 (second), read from the stored cups
+    assert {h: m["moves"] for h, m in s["after_move"].items()} == {"first_half": 2, "second_half": 2}
+    assert (out / "fig6_shifting.png").read_bytes()[:4] == b"\x89PNG"
+    assert not (out / "fig5_reward.png").exists()
+    report = (out / "report.md").read_text()
+    assert "# beerpong bench: seesaw" in report and "scenario `seesaw` (every=3)" in report
+    assert "| cmaes | 2 |" in report and "first throw after a move" in report and "cmaes popsize=3" in report
+    with open_store(out / "rollouts.h5") as store:
+        runs = store.runs()
+    assert len(runs) == 2 and all(r.closed for r in runs)
+    for run in runs:
+        spec = run.metadata["spec"]
+        assert (spec["learner"], spec["scenario"], spec["scenario_settings"], spec["learner_settings"],
+                spec["rollouts"]) == ("cmaes", "seesaw", {"every": 3}, {"popsize": 3}, 9)
+        assert run.metadata["extra"]["bench"]["trial"]["spec"]["cup"] == spec["cup"]
+
+    rebuilt = bp_with(["bench", "report", str(out), "--json"], root)
+    assert rebuilt.returncode == 0, rebuilt.stderr
+    assert comparable(json.loads(rebuilt.stdout)) == comparable(summary)
+    rerun = bp_with(["rerun", str(out / "rollouts.h5"), "--out", str(tmp_path / "again.h5"), "--json"], root)
+    assert rerun.returncode == 0, rerun.stderr
+    assert [r["identical"] and r["spec_stored"] for r in json.loads(rerun.stdout)["reruns"]] == [True, True]

@@ -1,18 +1,24 @@
 """Running a bench's trials on dask.distributed, every rollout stored by the driver.
 
 * :func:`run_trial` runs on a worker: one whole learning run, the trial's
-  :class:`~beerpong_core.spec.RunSpec` (``Trial.run_spec``) run by
+  :class:`~beerpong_core.spec.RunSpec` (:attr:`Trial.spec`) run by
   :class:`~beerpong_core.experiment.Experiment` into no store, with the
-  worker's simulator built once and reused.  It returns the rollouts with
-  their (iteration, sample) indices.
+  worker's simulator built once and reused.  After every update it also
+  throws the learner's own policy (``theta_``, without exploration noise, not
+  a rollout of the run: :class:`_PolicyProbe`) until that succeeds.  It
+  returns the rollouts with their (iteration, sample) indices.
 * :func:`run_bench` is the driver: it starts a ``LocalCluster`` of
   ``workers`` single-threaded worker processes (or connects to
-  ``scheduler``), submits the trials not stored yet, and writes each
-  finished trial as one run of ``DIR/rollouts.h5``, closed.  Only the driver
-  writes the store.  A trial's run is written whole after the trial
-  finished, so a killed bench leaves complete runs and at most one
-  unclosed run, which ``resume`` runs again.  SIGINT, SIGTERM and SIGHUP
-  stop it with the cluster closed (:class:`_StopSignals`, :class:`BenchStopped`).
+  ``scheduler``), asks a worker for the simulator's cup range (the trials'
+  random cups come from it unless the bench gives one; given cups are checked
+  against it), submits the trials not stored yet, and writes each finished
+  trial as one run of ``DIR/rollouts.h5``, closed, with its record in the
+  run's ``extra["bench"]`` (the trial, the bench's fingerprint, its seconds
+  and its policy's first success).  Only the driver writes the store.  A
+  trial's run is written whole after the trial finished, so a killed bench
+  leaves complete runs and at most one unclosed run, which ``resume`` runs
+  again.  SIGINT, SIGTERM and SIGHUP stop it with the cluster closed
+  (:class:`_StopSignals`, :class:`BenchStopped`).
 * Progress within trials: with ``run_bench(progress=...)`` each worker
   reports every batch as a dask event (``log_event``), which the driver
   counts for ``bp bench``'s progress lines off a terminal
@@ -26,7 +32,6 @@ bit, with any number of workers.
 from __future__ import annotations
 
 import itertools
-
 import json
 import threading
 import time
@@ -35,14 +40,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from ..errors import ConfigError
+import numpy as np
+
+from ..errors import BeerpongError, ConfigError
 from .spec import BenchSpec, Trial
 
-__all__ = ["run_trial", "run_bench", "check_out", "trial_rollouts", "stored_trials", "BenchProgress", "BenchStopped",
-           "STORE_NAME", "SPEC_NAME"]
+__all__ = ["run_trial", "run_bench", "check_out", "read_spec", "trial_rollouts", "simulator_cup_range", "stored_trials",
+           "BenchProgress", "BenchStopped", "STORE_NAME", "SPEC_NAME"]
 
 STORE_NAME = "rollouts.h5"
 SPEC_NAME = "bench.json"
+
 
 class _Recorder:
     """Stands in for a store writer inside a worker: keeps each rollout with its indices.
@@ -77,36 +85,92 @@ def _batch_event(trial_key: str, rollouts) -> dict[str, Any]:
             "best": max(float(r.reward) for r in rollouts)}
 
 
-def trial_rollouts(trials: list[Trial], simulator: str = "drake") -> list[int]:
-    """How many rollouts each trial throws: its ``n_rollouts``, or ``n_updates`` times its learner's batch size
+def trial_rollouts(trials: list[Trial]) -> list[int]:
+    """How many rollouts each trial throws: its budget of rollouts, or its updates times its learner's batch size
     (read from the learner set up on the simulator, as a trial sets it up: it may depend on the task)."""
     from ..experiment import Experiment, batch_size_of
 
     sizes: dict[str, int] = {}
     out = []
     for t in trials:
-        if t.n_rollouts is not None:
-            out.append(int(t.n_rollouts))
+        what, n = t.spec.budget
+        if what == "rollouts":
+            out.append(int(n))
             continue
-        key = json.dumps([t.learner, dict(t.learner_settings)], sort_keys=True, default=str)
+        key = json.dumps([t.spec.learner, dict(t.spec.learner_settings), t.spec.simulator,
+                          dict(t.spec.simulator_settings)], sort_keys=True, default=str)
         if key not in sizes:
-            exp = Experiment(t.run_spec(simulator).replace(warm_start=()), reuse_simulator=True).build()
+            exp = Experiment(t.spec.replace(warm_start=()), reuse_simulator=True).build()
             sizes[key] = batch_size_of(exp.learner_)
-        out.append(int(t.n_updates or 0) * sizes[key])
+        out.append(int(n) * sizes[key])
     return out
 
 
-def run_trial(trial: Trial, simulator: str = "drake", progress_topic: str | None = None) -> dict[str, Any]:
-    """One trial, start to end; returns ``{"trial", "rows": [(rollout, iteration, sample)], "metadata", "seconds"}``.
+def simulator_cup_range(name: str, settings: dict[str, Any]) -> tuple[float, float]:
+    """The cup range (m) of the registered simulator ``name`` with ``settings`` (run on a worker, which keeps the
+    simulator for its trials)."""
+    from ..experiment import build_simulator
+
+    low, high = build_simulator(name, settings, cached=True).cup_range
+    return float(low), float(high)
+
+
+class _PolicyProbe:
+    """``Experiment.run``'s ``until``: after every update, whether the learner's own policy succeeds (never ends the
+    run).
+
+    The policy is the learner's ``theta_``, thrown without exploration noise at the cup of the batch just told,
+    not counted as a rollout of the run (a simulator's throw leaves no state behind, so the run's rollouts are the
+    same).  :attr:`first` is the number of rollouts thrown when it first succeeded (a safe success), the paper's
+    "successful movement": for a sampling learner (FD, PoWER) the first successful rollout may be a lucky
+    exploration sample.  When ``theta_`` is the last rollout's parameters (OSP's plans) that rollout says; a policy
+    already thrown at the same cup is not thrown again.  A learner without a ``theta_`` of the policy's shape is not
+    measured (:attr:`measured` False).
+    """
+
+    def __init__(self, experiment: Any) -> None:
+        self.experiment = experiment
+        self.first: int | None = None
+        self.measured = True
+        self._thrown: tuple[bytes, bytes, bool] | None = None  # (theta, cup, success) of the last policy thrown
+
+    def __call__(self, result: Any) -> bool:
+        if self.first is not None or not self.measured or not result.rollouts:
+            return False
+        sim = self.experiment.simulator_
+        theta = getattr(self.experiment.learner_, "theta_", None)
+        if not isinstance(theta, np.ndarray) or theta.shape != (int(sim.n_params),):
+            self.measured = False
+            return False
+        last = result.rollouts[-1]
+        cup = np.asarray(last.cup_position, dtype=float)  # (3,)
+        if np.array_equal(theta, last.parameters):
+            ok = bool(last.success and last.safe)
+        elif self._thrown is not None and self._thrown[:2] == (theta.tobytes(), cup.tobytes()):
+            ok = self._thrown[2]
+        else:
+            policy = sim.simulate(np.array(theta, dtype=float), cup.copy())
+            ok = bool(policy.success and policy.safe)
+            self._thrown = (theta.tobytes(), cup.tobytes(), ok)
+        if ok:
+            self.first = len(result.rollouts)
+        return False
+
+
+def run_trial(trial: Trial, progress_topic: str | None = None) -> dict[str, Any]:
+    """One trial, start to end; returns ``{"trial", "rows": [(rollout, iteration, sample)], "metadata", "seconds",
+    "policy": {"measured", "first_success"}}``.
 
     With ``progress_topic``, every batch is reported as a dask event of that topic as it finishes."""
     from ..experiment import Experiment
 
     t0 = time.perf_counter()
-    exp = Experiment(trial.run_spec(simulator), reuse_simulator=True)
+    exp = Experiment(trial.spec, reuse_simulator=True)
     recorder = _Recorder(trial.key, progress_topic)
-    exp.run(writer=recorder)
-    return {"trial": trial, "rows": recorder.rows, "metadata": exp.metadata(), "seconds": time.perf_counter() - t0}
+    probe = _PolicyProbe(exp)
+    exp.run(writer=recorder, until=probe)
+    return {"trial": trial, "rows": recorder.rows, "metadata": exp.metadata(), "seconds": time.perf_counter() - t0,
+            "policy": {"measured": probe.measured, "first_success": probe.first}}
 
 
 def stored_trials(store_path: Path) -> dict[str, str]:
@@ -130,10 +194,11 @@ def _write_trial(store_path: Path, result: dict[str, Any], spec: BenchSpec) -> s
     trial: Trial = result["trial"]
     meta = dict(result["metadata"])
     extra = dict(meta.pop("extra", {}) or {})
-    extra["bench"] = {"trial": trial.to_dict(), "spec": spec.fingerprint(), "seconds": round(result["seconds"], 3)}
+    extra["bench"] = {"trial": trial.to_dict(), "spec": spec.fingerprint(), "seconds": round(result["seconds"], 3),
+                      "policy": dict(result["policy"])}
     with RolloutStore.create_run(store_path, extra=extra, **meta) as writer:
-        for iteration, rows in itertools.groupby(result["rows"], key=lambda row: row[1]):  # one write per batch
-            rows = list(rows)
+        for iteration, group in itertools.groupby(result["rows"], key=lambda row: row[1]):  # one write per batch
+            rows = list(group)
             writer.append_many([r for r, _, _ in rows], iteration=iteration, samples=[k for _, _, k in rows])
         return writer.run_id
 
@@ -156,32 +221,47 @@ class BenchProgress:
         return (time.perf_counter() - self.started) / ran * left
 
 
-def check_out(spec: BenchSpec, out: Path, resume: bool) -> bool:
-    """Whether ``out`` holds the bench ``spec`` already (to resume); a :class:`ConfigError` when it cannot take it:
-    it holds a bench and ``resume`` is off, or another bench, or (``resume``) none at all."""
+def check_out(spec: BenchSpec, out: Path, resume: bool) -> BenchSpec | None:
+    """The bench ``out`` holds already, to resume (None: ``out`` holds none; a new bench starts there); a
+    :class:`ConfigError` when it cannot take ``spec``: it holds a bench and ``resume`` is off, or another bench, or
+    (``resume``) none at all.
+
+    The stored protocol is the one the bench ran: its random cups' range resolved (:meth:`BenchSpec.resolved`); a
+    ``spec`` that leaves the range to the simulator matches it with that range."""
     store_path, spec_path = out / STORE_NAME, out / SPEC_NAME
     if not (spec_path.exists() or store_path.exists()):
         if resume:
             what = f"holds no bench to continue (no {SPEC_NAME}, no {STORE_NAME})" if out.is_dir() else "does not exist"
             raise ConfigError(f"--resume: {out} {what}",
                               "drop --resume to start a new bench there, or give the --out of the stopped bench")
-        return False
+        return None
     if not resume:
         raise ConfigError(f"{out} holds a bench already", "pass --resume to continue it, or give another --out")
+    stored = read_spec(out)
+    mine = spec.resolved(stored.cup_range) if spec.needs_cup_range and stored.cup_range is not None else spec
+    if stored.fingerprint() != mine.fingerprint():
+        raise ConfigError(f"{out} holds another bench ({stored.describe()})",
+                          "resume it with the same options it was started with, or give another --out")
+    return stored
+
+
+def read_spec(out: Path) -> BenchSpec:
+    """The protocol of the bench in ``out`` (its ``bench.json``); a :class:`ConfigError` if there is none to read."""
+    spec_path = out / SPEC_NAME
     try:
-        stored_spec = json.loads(spec_path.read_text())
+        stored = json.loads(spec_path.read_text())
     except (OSError, ValueError):
         raise ConfigError(f"{spec_path} is missing or unreadable: cannot tell which bench {out} holds",
                           "give another --out") from None
-    if BenchSpec.from_dict(stored_spec).fingerprint() != spec.fingerprint():
-        raise ConfigError(f"{out} holds another bench ({stored_spec['kind']}, learners "
-                          f"{','.join(stored_spec['learners'])}, {stored_spec['trials']} trials)",
-                          "resume it with the same options it was started with, or give another --out")
-    return True
+    try:
+        return BenchSpec.from_dict(stored)
+    except (BeerpongError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{spec_path}: {getattr(exc, 'problem', exc)}",
+                          "run the bench again with this version of beerpong, into another --out") from None
 
 
 def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | None = None, resume: bool = False,
-              on_trial: Callable[[BenchProgress, Trial, dict | None], None] | None = None,
+              on_trial: Callable[[BenchProgress, Trial | None, dict | None], None] | None = None,
               progress: Callable[[int], Any] | None = None) -> BenchProgress:
     """Run every trial of ``spec`` not yet in ``out/rollouts.h5``; returns the progress record at the end.
 
@@ -189,23 +269,23 @@ def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | 
     (a :class:`~beerpong_core.progress.ProgressLines`), whose ``add(n, successes, best)`` is told of every
     batch as a worker finishes it (from dask's event thread).  SIGINT, SIGTERM and SIGHUP stop the bench
     cleanly (:class:`_StopSignals`): the cluster closed, every finished trial stored, then
-    :class:`BenchStopped`.
+    :class:`BenchStopped`.  A new bench's ``bench.json`` is written once the cluster has checked its cups.
     """
-    store_path, spec_path = out / STORE_NAME, out / SPEC_NAME
-    if not check_out(spec, out, resume):
-        out.mkdir(parents=True, exist_ok=True)
-        spec_path.write_text(json.dumps(spec.to_dict(), indent=1))
-    trials = spec.trials_list()
-    done = stored_trials(store_path)
-    pending = [t for t in trials if t.key not in done]
-    record = BenchProgress(total=len(trials), done=len(trials) - len(pending), skipped=len(trials) - len(pending))
-    for t in trials:
-        if t.key in done:
-            record.per_learner[t.learner] = record.per_learner.get(t.learner, 0) + 1
-    if on_trial is not None and record.skipped:
-        on_trial(record, None, None)
-    if not pending:
-        return record
+    store_path = out / STORE_NAME
+    stored = check_out(spec, out, resume)
+    record = BenchProgress(total=len(spec.learners) * spec.trials)
+    if stored is not None:
+        spec = stored
+        done = stored_trials(store_path)
+        trials = spec.trials_list()
+        for t in trials:
+            if t.key in done:
+                record.per_learner[t.learner] = record.per_learner.get(t.learner, 0) + 1
+        record.done = record.skipped = sum(record.per_learner.values())
+        if on_trial is not None and record.skipped:
+            on_trial(record, None, None)
+        if record.done == record.total:
+            return record
     from ..executors import dask_client
 
     signals = _StopSignals()
@@ -213,6 +293,10 @@ def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | 
         try:
             client, cluster = dask_client(workers, scheduler)  # a signal meanwhile stops the bench once it is up
             try:
+                if stored is None:
+                    spec = _start(client, spec, out, signals)
+                    done = {}
+                pending = [t for t in spec.trials_list() if t.key not in done]
                 _run_trials(client, spec, pending, store_path, record, on_trial, progress, signals)
             finally:
                 client.close()
@@ -223,6 +307,25 @@ def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | 
     if signals.signum is not None and record.done < record.total:
         raise BenchStopped(signals.signum, record)
     return record
+
+
+def _start(client, spec: BenchSpec, out: Path, signals: "_StopSignals") -> BenchSpec:
+    """A new bench in ``out``: its cups checked against the simulator's cup range (asked of a worker), the range its
+    random cups come from resolved, ``bench.json`` written.  Returns the resolved spec."""
+    if spec.cups != "none":
+        future = client.submit(simulator_cup_range, spec.simulator, dict(spec.simulator_settings), pure=False)
+        with signals.waiting():
+            low, high = future.result()
+        given = list(spec.cups) if isinstance(spec.cups, tuple) else list(spec.cup_range or ())
+        outside = [c for c in given if not low - 1e-9 <= c <= high + 1e-9]
+        if outside:
+            what = "--cups" if isinstance(spec.cups, tuple) else "the random cups' range"
+            raise ConfigError(f"{what} {', '.join(f'{c:g}' for c in outside)} m: outside the simulator's cup range "
+                              f"[{low:g}, {high:g}] m", f"give cups within [{low:g}, {high:g}] m, or --cups random")
+        spec = spec.resolved((low, high))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / SPEC_NAME).write_text(json.dumps(spec.to_dict(), indent=1))
+    return spec
 
 
 def _run_trials(client, spec: BenchSpec, pending: list[Trial], store_path: Path, record: BenchProgress, on_trial,
@@ -237,9 +340,9 @@ def _run_trials(client, spec: BenchSpec, pending: list[Trial], store_path: Path,
         topic = f"bp-bench-progress-{uuid.uuid4().hex}"
         counter = _RolloutCounter(progress)
         client.subscribe_topic(topic, counter.on_event)  # before the trials: the scheduler forwards their events
-        totals = client.submit(trial_rollouts, pending, spec.simulator, pure=False)  # first in the queue
-    futures = client.map(run_trial, pending, simulator=spec.simulator, progress_topic=topic, pure=False)
-    if totals is not None:
+        totals = client.submit(trial_rollouts, pending, pure=False)  # first in the queue
+    futures = client.map(run_trial, pending, progress_topic=topic, pure=False)
+    if totals is not None and counter is not None:
         with signals.waiting():
             total = sum(totals.result())
         counter.start(total)

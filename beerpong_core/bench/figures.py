@@ -1,12 +1,14 @@
-"""PNG figures of a bench summary (matplotlib, headless).
+"""PNG figures of a bench summary (matplotlib, headless), chosen by what the summary holds.
 
-Static (figure 5 of the paper and what it lacks): ``fig5_reward.png`` (mean
-reward against rollouts, the interquartile band, one colour per learner;
-rollouts on a log axis, as FD runs 12x longer than OSP), ``fig5_success.png``
-(the fraction of trials that have succeeded by rollout k) and
-``fig5_first_success.png`` (the first-success distribution of each learner).
-Shifting (figure 6): ``fig6_shifting.png``, the reward per rollout with the
-moves marked, and the success rate of the first throw after a move in each half.
+A cup that stays (figure 5 of the paper and what it lacks): ``fig5_reward.png``
+(mean reward against rollouts, the interquartile band, one colour per
+learner; rollouts on a log axis, as FD runs 12x longer than OSP),
+``fig5_success.png`` (the fraction of trials that have succeeded by rollout
+k) and ``fig5_first_success.png`` (the first-success distribution of each
+learner).  A cup that moves within the trials (figure 6; the summary has
+``after_move``): ``fig6_shifting.png``, the reward per rollout with the moves
+marked (read from the stored cups), and the success rate of the first throw
+after a move in each half.
 """
 
 from __future__ import annotations
@@ -33,13 +35,13 @@ def _colours(names):
     return {n: cycle[i % len(cycle)] for i, n in enumerate(names)}
 
 
-def write_figures(summary: dict[str, Any], out: Path, every: int | None = None) -> list[Path]:
+def write_figures(summary: dict[str, Any], out: Path) -> list[Path]:
     """Write the figures of ``summary`` into ``out``; returns their paths."""
     plt = _plt()
     learners = {k: v for k, v in summary["learners"].items() if v.get("trials_done")}
     colours = _colours(list(summary["learners"]))
     paths = []
-    if summary["kind"] == "static":
+    if not any("after_move" in s for s in learners.values()):
         fig, ax = plt.subplots(figsize=(7, 4.2))
         _reward_curves(ax, learners, colours)
         _finish_axes(ax, "reward (mean; band: 25-75 %)", "Static cup: reward against rollouts (paper, figure 5)")
@@ -71,9 +73,8 @@ def write_figures(summary: dict[str, Any], out: Path, every: int | None = None) 
     else:
         fig, (ax, bar) = plt.subplots(1, 2, figsize=(10, 4), gridspec_kw={"width_ratios": [3, 1]})
         _reward_curves(ax, learners, colours)
-        if every and learners:
-            for m in range(every, max(s["rollouts"] for s in learners.values()), every):
-                ax.axvline(m + 0.5, color="grey", linewidth=0.6, alpha=0.5)
+        for m in _moves(learners):
+            ax.axvline(m + 0.5, color="grey", linewidth=0.6, alpha=0.5)
         ax.set_xlabel("rollout (grey: the cup moves)")
         ax.set_ylabel("reward (mean; band: 25-75 %)")
         ax.set_ylim(0, 1.02)
@@ -88,6 +89,18 @@ def write_figures(summary: dict[str, Any], out: Path, every: int | None = None) 
         bar.set_ylabel("first throw after a move: success rate")
         paths.append(_save(fig, out / "fig6_shifting.png", plt))
     return paths
+
+
+def _moves(learners: dict[str, Any]) -> list[int]:
+    """Every 0-based rollout k that is the first throw after a move in some trial (a line at k + 0.5 on the 1-based
+    axis: between the rollouts k and k + 1)."""
+    from .results import cup_moves
+
+    moves: set[int] = set()
+    for s in learners.values():
+        for cups in s.get("cups", []):
+            moves.update(cup_moves(np.asarray(cups, dtype=float)[:, None]))
+    return sorted(moves)
 
 
 def _reward_curves(ax, learners: dict[str, Any], colours: dict[str, str]) -> None:

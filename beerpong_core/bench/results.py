@@ -1,17 +1,23 @@
 """A bench's summary, computed from its store alone (``bp bench report`` rebuilds it the same way).
 
-Per learner (static, figure 5):
+Per learner, whatever the scenario:
 
 * ``first_success``: per trial, the 1-based rollout of the first success
   (the game's rule on a safe throw: ``success and safe``), None if none;
+* ``first_policy_success``: per trial, the rollouts thrown when the learner's
+  own policy (``theta_`` without exploration noise, after an update) first
+  succeeded, None if it did not (``policy_measured`` False: the learner has
+  no ``theta_`` to throw);
 * ``success_fraction``: the fraction of trials that have succeeded by rollout k, k = 1..max;
 * ``reward_mean``, ``reward_q25``, ``reward_q75``: the reward of rollout k over the trials
   that reached k (the paper's figure 5 plots the mean);
 * ``final_mean_reward``: per trial, the mean reward of its last 10 rollouts.
 
-Per learner (shifting, figure 6): the same curves over the run, the cup of
-every rollout, and the success rate of the first throw after a move in the
-first and the second half of the run.
+When the cup moves within the trials (read from the stored cup positions:
+a move is a rollout whose cup differs from the rollout's before it), also
+the cup of every rollout (``cups``) and the success rate of the first throw
+after a move in the first and the second half of the run (``after_move``),
+as the paper's figure 6 has them.
 """
 
 from __future__ import annotations
@@ -25,25 +31,52 @@ import numpy as np
 
 from .spec import BenchSpec, Trial
 
-__all__ = ["TrialRecord", "load_records", "summarise", "environment"]
+__all__ = ["TrialRecord", "load_records", "summarise", "environment", "cup_moves"]
 
 
 class TrialRecord:
-    """One stored trial: its :class:`Trial`, rewards (n,), safe successes (n,) and cups (n,)."""
+    """One stored trial: its :class:`Trial`, rewards (n,), safe successes (n,), cup distances (n,) and cup
+    positions (n, 3), and what its bench record says (seconds, the policy's first success)."""
 
     def __init__(self, trial: Trial, rewards: np.ndarray, successes: np.ndarray, cups: np.ndarray,
-                 seconds: float | None, run_id: str) -> None:
+                 seconds: float | None, run_id: str, positions: np.ndarray | None = None,
+                 policy: dict[str, Any] | None = None) -> None:
         self.trial, self.rewards, self.successes, self.cups = trial, rewards, successes, cups
+        self.positions = positions if positions is not None else cups[:, None]  # (n, 3)
         self.seconds, self.run_id = seconds, run_id
+        self.policy = dict(policy or {})
 
     @property
     def first_success(self) -> int | None:
         hits = np.flatnonzero(self.successes)
         return int(hits[0]) + 1 if hits.size else None
 
+    @property
+    def first_policy_success(self) -> int | None:
+        first = self.policy.get("first_success")
+        return None if first is None else int(first)
+
+    @property
+    def policy_measured(self) -> bool:
+        return bool(self.policy.get("measured"))
+
+    @property
+    def moves(self) -> list[int]:
+        """The 0-based rollouts whose cup differs from the one before (the first throws after a move)."""
+        return cup_moves(self.positions)
+
+
+def cup_moves(positions: np.ndarray) -> list[int]:
+    """``k`` for every row ``k`` of ``positions`` (n, d) that differs from row ``k - 1``."""
+    p = np.asarray(positions, dtype=float)
+    if len(p) < 2:
+        return []
+    changed = np.any(p[1:] != p[:-1], axis=tuple(range(1, p.ndim)))  # (n - 1,)
+    return [int(k) + 1 for k in np.flatnonzero(changed)]
+
 
 def load_records(store_path: Path) -> list[TrialRecord]:
-    """Every closed bench run of the store, sorted by (kind, learner, trial index); a repeated trial keeps its last run."""
+    """Every closed bench run of the store, sorted by (learner, trial index); a repeated trial keeps its last run."""
     from ..store import open_store
 
     by_key: dict[str, TrialRecord] = {}
@@ -54,10 +87,13 @@ def load_records(store_path: Path) -> list[TrialRecord]:
                 continue
             trial = Trial.from_dict(bench["trial"])
             rollouts = store.rollouts(run=run.run_id)
+            positions = (np.array([np.asarray(r.cup_position, dtype=float) for r in rollouts]) if rollouts
+                         else np.zeros((0, 3)))  # (n, 3)
             by_key[trial.key] = TrialRecord(
                 trial, np.array([r.reward for r in rollouts]), np.array([bool(r.success and r.safe) for r in rollouts]),
-                np.array([float(r.cup_position[1]) for r in rollouts]), bench.get("seconds"), run.run_id)
-    return sorted(by_key.values(), key=lambda r: (r.trial.kind, r.trial.learner, r.trial.index))
+                np.array([float(r.cup_position[1]) for r in rollouts]), bench.get("seconds"), run.run_id,
+                positions=positions, policy=bench.get("policy"))
+    return sorted(by_key.values(), key=lambda r: (r.trial.learner, r.trial.index))
 
 
 def _curves(records: list[TrialRecord]) -> dict[str, Any]:
@@ -76,47 +112,62 @@ def _curves(records: list[TrialRecord]) -> dict[str, Any]:
             "reward_q75": np.round(q75, 6).tolist(), "success_fraction": frac}
 
 
-def _after_moves(records: list[TrialRecord], every: int) -> dict[str, Any]:
-    """Success of the first throw after each move (rollouts every, 2 every, ...), in each half of the run."""
+def _after_moves(records: list[TrialRecord]) -> dict[str, Any]:
+    """Success of the first throw after each move of the cup, in each half of the run."""
     halves: dict[str, list[bool]] = {"first_half": [], "second_half": []}
     for r in records:
         n = len(r.rewards)
-        for k in range(every, n, every):
+        for k in r.moves:
             halves["first_half" if k < n / 2 else "second_half"].append(bool(r.successes[k]))
     return {h: {"moves": len(v), "first_throw_success_rate": (float(np.mean(v)) if v else None)}
             for h, v in halves.items()}
 
 
+def _median_quartiles(values: list[int]) -> tuple[float | None, list[float] | None]:
+    if not values:
+        return None, None
+    return float(np.median(values)), [float(np.percentile(values, 25)), float(np.percentile(values, 75))]
+
+
 def summarise(records: list[TrialRecord], spec: BenchSpec) -> dict[str, Any]:
     """The summary of a bench (see the module docstring); per learner, in the spec's learner order."""
-    out: dict[str, Any] = {"kind": spec.kind, "trials": spec.trials, "learners": {}}
+    out: dict[str, Any] = {"kind": spec.scenario, "trials": spec.trials, "learners": {}}
+    moving = any(r.moves for r in records)  # the cup moves within the trials: figure 6's statistics
     for learner in spec.learners:
-        mine = [r for r in records if r.trial.learner == learner and r.trial.kind == spec.kind]
+        mine = [r for r in records if r.trial.learner == learner]
         if not mine:
             out["learners"][learner] = {"trials_done": 0}
             continue
-        firsts = [r.first_success for r in mine]
-        ok = [f for f in firsts if f is not None]
+        ok = [f for f in (r.first_success for r in mine) if f is not None]
+        median, quartiles = _median_quartiles(ok)
+        measured = all(r.policy_measured for r in mine)
+        policy_ok = [f for f in (r.first_policy_success for r in mine) if f is not None]
+        policy_median, policy_quartiles = _median_quartiles(policy_ok)
         entry: dict[str, Any] = {
             "trials_done": len(mine),
             "trials": [{"index": r.trial.index, "seed": r.trial.seed, "cup": r.trial.cup, "rollouts": len(r.rewards),
                         "first_success": r.first_success, "successes": int(r.successes.sum()),
-                        "final_mean_reward": round(float(np.mean(r.rewards[-10:])), 6)} for r in mine],
+                        "final_mean_reward": round(float(np.mean(r.rewards[-10:])), 6),
+                        "first_policy_success": r.first_policy_success} for r in mine],
             "succeeded": len(ok),
-            "first_success_median": float(np.median(ok)) if ok else None,
-            "first_success_quartiles": [float(np.percentile(ok, 25)), float(np.percentile(ok, 75))] if ok else None,
+            "first_success_median": median,
+            "first_success_quartiles": quartiles,
             "final_mean_reward": round(float(np.mean([np.mean(r.rewards[-10:]) for r in mine])), 6),
+            "policy_measured": measured,
+            "policy_succeeded": len(policy_ok) if measured else None,
+            "first_policy_success_median": policy_median,
+            "first_policy_success_quartiles": policy_quartiles,
             **_curves(mine),
         }
-        if spec.kind == "shifting":
-            entry["after_move"] = _after_moves(mine, spec.every)
+        if moving:
+            entry["after_move"] = _after_moves(mine)
             entry["cups"] = [np.round(r.cups, 4).tolist() for r in mine]
         out["learners"][learner] = entry
     return out
 
 
 def environment(command: list[str] | None = None) -> dict[str, Any]:
-    """The command, versions, git revision and machine, for the summary."""
+    """The command, versions, git revision and machine, for the summary (and any measurement's record)."""
     import importlib.metadata as md
     import os
 
