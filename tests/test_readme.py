@@ -90,3 +90,39 @@ def test_every_bp_command_the_readme_shows_exists():
         assert result.exit_code == 0, (command, result.output)
         for option in (w.split("=")[0] for w in words if w.startswith("--")):
             assert option in result.output, (command, option)
+
+
+def _results() -> str:
+    return (ROOT / "docs" / "results.md").read_text()
+
+
+def test_the_readme_s_sample_output_is_the_results_page_s():
+    """The main job's output the README shows is the one measured on the results page, line for line (a line
+    the README cuts short with '...' begins as the measured one)."""
+    text = (ROOT / "README.md").read_text()
+    (sample,) = [b for b in re.findall(r"```text\n(.+?)\n```", text, flags=re.S) if "rollouts," in b]
+    (measured,) = [b for b in re.findall(r"```text\n(.+?)\n```", _results(), flags=re.S) if "rollouts," in b]
+    measured_lines = measured.splitlines()
+    for line in sample.splitlines():
+        head = line.split("...")[0] if "..." in line else line
+        assert any(m.startswith(head) for m in measured_lines), line
+
+
+def test_every_example_the_readme_shows_is_timed_on_the_results_page():
+    """The README gives no durations of its own: each example command's time is in the results page's table."""
+    text = (ROOT / "README.md").read_text()
+    block = re.findall(r"```bash\n(.+?)\n```", text, flags=re.S)[2]
+    table = _results()[_results().index("## The README's examples"):_results().index("## The test suite")]
+    for line in block.splitlines():
+        command = line.split("  #")[0].strip()
+        assert f"| `{command}` |" in table, command
+
+
+def test_the_readme_quotes_no_measured_figure_of_its_own():
+    """Every measured figure is in docs/results.md once; the README's prose links there instead of quoting one
+    (code blocks, commands and the facts of the task, such as the 15 parameters, aside)."""
+    text = (ROOT / "README.md").read_text()
+    prose = re.sub(r"```.+?```", "", text, flags=re.S)
+    prose = re.sub(r"`[^`]*`", "", prose)
+    figures = re.findall(r"\b\d+(?:\.\d+)?\s?(?:%|ms\b|s\b|min\b|x\b|minutes\b|seconds\b|rollouts\b|of \d+)", prose)
+    assert not figures, figures
