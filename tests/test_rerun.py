@@ -31,8 +31,12 @@ def bp(*args):
     ["--plugin", "osp", "--cup", "2.6", "--seed", "3", "--rollouts", "10"],
     ["--plugin", "power", "--cup", "3.1", "--seed", "1", "--updates", "2", "--set", "n_samples=5"],
     ["--plugin", "fd", "--scenario", "shifting", "--scenario-set", "every=4", "--seed", "2", "--updates", "1"],
+    ["--plugin", "osp", "--scenario", "shifting", "--scenario-set", "every=3", "--seed", "6", "--rollouts", "10"],
+    ["--plugin", "power", "--scenario", "shifting", "--seed", "7", "--updates", "2", "--set", "n_samples=4"],
+    ["--plugin", "fd", "--cup", "2.3", "--seed", "8", "--updates", "1", "--set", "n_samples=6"],
     ["--plugin", "cmaes", "--cup", "2.9", "--seed", "5", "--rollouts", "12"],  # a third-party plugin
-], ids=["osp-static", "power-static", "fd-shifting", "cmaes-third-party"])
+], ids=["osp-static", "power-static", "fd-shifting", "osp-shifting", "power-shifting", "fd-static",
+        "cmaes-third-party"])
 def test_a_stored_run_reruns_bit_for_bit_from_its_spec(tmp_path, learn):
     first, again = tmp_path / "first.h5", tmp_path / "again.h5"
     made = bp("learn", *learn, "--out", first, "--quiet")
@@ -53,14 +57,20 @@ def test_a_stored_run_reruns_bit_for_bit_from_its_spec(tmp_path, learn):
 
 @pytest.mark.slow
 def test_a_rerun_with_workers_is_the_same_and_the_text_says_so(tmp_path):
+    """Serial to 2 workers (FD, static) and 2 workers to serial (PoWER, shifting): the same rollouts."""
     first, again = tmp_path / "first.h5", tmp_path / "again.h5"
     assert bp("learn", "--plugin", "fd", "--cup", "2.4", "--updates", "2", "--out", first, "--quiet").exit_code == 0
+    assert bp("learn", "--plugin", "power", "--scenario", "shifting", "--updates", "3", "--workers", "2",
+              "--out", first, "--quiet").exit_code == 0
     result = bp("rerun", f"{first}:0", "--out", again, "--workers", "2")
     assert result.exit_code == 0, result.output
     assert f"{first}:run-0000 rerun as {again}:run-0000 from its stored spec, 40 rollouts" in result.output
     assert "all 40 rollouts bit for bit the same as stored" in result.output
+    serial = bp("rerun", f"{first}:1", "--out", again, "--workers", "1")
+    assert serial.exit_code == 0 and "all 30 rollouts bit for bit the same as stored" in serial.output, serial.output
     with open_store(again) as store:
-        assert RunSpec.from_dict(store.runs()[0].metadata["spec"]).workers == 2
+        specs = [RunSpec.from_dict(r.metadata["spec"]) for r in store.runs()]
+    assert [s.workers for s in specs] == [2, 1] and specs[1].scenario == "shifting"
 
 
 @pytest.mark.shipped_data
@@ -105,7 +115,8 @@ def test_a_sim_setting_reaches_the_simulator_and_is_stored(tmp_path):
     assert m["simulator_config"]["air_drag"] is True and m["spec"]["simulator_settings"] == {"air_drag": True}
     assert_user_error(bp("learn", "--plugin", "fd", "--sim-set", "air_drg=true", "--out", tmp_path / "b.h5"),
                       "simulator 'drake' has no setting 'air_drg'", "did you mean 'air_drag'")
-    assert_user_error(bp("throw", "--sim-set", "air_drag=maybe"), "--sim-set air_drag=maybe: expected a value of type bool")
+    assert_user_error(bp("throw", "--sim-set", "air_drag=maybe"),
+                      "--sim-set air_drag=maybe: expected a value of type bool")
     assert_user_error(bp("throw", "--sim-set", "start_posture=[0, 1]"), "start_posture")
     details = bp("plugins", "--details")
     assert "--sim-set air_drag=false  (bool)" in details.output
