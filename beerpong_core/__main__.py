@@ -14,7 +14,7 @@ import os
 import signal
 
 
-def _interrupted_while_starting(signum, frame):  # noqa: ARG001 - a signal handler's signature
+def _interrupted_while_starting(signum, frame):
     os.write(2, b"(interrupted)\n")
     os._exit(128 + signum)
 

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Iterable, Mapping
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # numpy is imported inside the functions: the CLI imports this module for its default
     import numpy as np
@@ -95,14 +96,16 @@ class Comparison:
         return self.outcome_same and self.within_tolerance
 
     def worst(self) -> tuple[str, FieldDifference] | None:
-        """The field whose difference comes nearest the tolerance (or goes furthest beyond it); None when no number differs."""
+        """The field whose difference comes nearest the tolerance (or goes furthest beyond it); None when no
+        number differs."""
         if not self.largest:
             return None
         name = max(self.largest, key=lambda k: self.largest[k].scaled)
         return name, self.largest[name]
 
     def verdict(self) -> str:
-        """One line: bit for bit the same, the same within the tolerance (with the largest difference), or what is not."""
+        """One line: bit for bit the same, the same within the tolerance (with the largest difference), or what
+        is not."""
         many = self.n_compared != 1
         what = f"all {self.n_compared} rollouts" if many else "the rollout"
         if self.identical:
@@ -212,14 +215,14 @@ def compare_many(stored: Iterable[Rollout], replayed: Iterable[Rollout],
     largest: dict[str, FieldDifference] = {}
     changes: list[str] = []
     n_identical = 0
-    for label, a, b in zip(names, stored, replayed):
+    for label, a, b in zip(names, stored, replayed, strict=True):
         c = compare(a, b, tolerance)
         n_identical += c.n_identical
         changes += [f"{label}: {x}" for x in c.outcome_changes]
         for k, d in c.largest.items():
             old = largest.get(k)
             largest[k] = d if old is None else FieldDifference(*(max(x, y) for x, y in zip(
-                (old.absolute, old.relative, old.scaled), (d.absolute, d.relative, d.scaled))))
+                (old.absolute, old.relative, old.scaled), (d.absolute, d.relative, d.scaled), strict=True)))
     return Comparison(float(tolerance), len(stored), n_identical, largest, tuple(changes))
 
 

@@ -52,9 +52,9 @@ goals first (rad), then the weights of joint 1, 2, 3.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
-from typing import Sequence
 
 import numpy as np
 from scipy.linalg import expm
@@ -167,7 +167,8 @@ class DMP:
             out.append(e[: n_steps + 1])
         err, yd = out
         k = c.alpha_y * c.beta_y / c.tau**2
-        ydd = -k * err - (c.alpha_y / c.tau) * yd + self.forcing_features(t) @ w / c.tau**2 + self._goal_input(t, goal, y0)
+        ydd = (-k * err - (c.alpha_y / c.tau) * yd + self.forcing_features(t) @ w / c.tau**2
+               + self._goal_input(t, goal, y0))
         return err + goal, yd, ydd
 
     def fit(self, t: np.ndarray, y: np.ndarray, goal: float | None = None) -> tuple[float, np.ndarray]:
@@ -248,14 +249,17 @@ class DMPPolicy:
         if p.shape != (self.n_params,):
             raise ConfigError(
                 f"parameters have shape {p.shape}, expected ({self.n_params},)",
-                f"pass {self.n_params} floats laid out as [goals ({self.n_joints}), weights ({self.n_joints}x{self.config.n_basis})]",
+                f"pass {self.n_params} floats laid out as [goals ({self.n_joints}), "
+                f"weights ({self.n_joints}x{self.config.n_basis})]",
             )
         if not np.all(np.isfinite(p)):
             bad = np.flatnonzero(~np.isfinite(p)).tolist()
-            raise ConfigError(f"parameters are not finite at indices {bad}", "replace NaN/inf entries with finite values")
+            raise ConfigError(f"parameters are not finite at indices {bad}",
+                              "replace NaN/inf entries with finite values")
         return p
 
-    def trajectory(self, params: np.ndarray, dt: float, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def trajectory(self, params: np.ndarray, dt: float,
+                   duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(t (n,), q (n, n_joints), qd, qdd)`` from 0 to ``duration`` at step ``dt``."""
         goals, weights = self.split(params)
         n_steps = int(round(duration / dt))
@@ -321,6 +325,8 @@ def _linear_filter():
             continue
         try:
             spec = importlib.util.spec_from_file_location(name, path)
+            if spec is None or spec.loader is None:
+                return None
             module = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(module)
         except (ImportError, OSError, AttributeError):

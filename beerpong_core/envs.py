@@ -29,7 +29,8 @@ throw (:func:`beerpong_core.plots.side_view`) as an (h, w, 3) uint8 array.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +41,9 @@ except ImportError as exc:  # pragma: no cover - the message is the point
     raise ImportError("beerpong_core.envs needs gymnasium: pip install 'beerpong-core[gym]' (or pip install gymnasium)"
                       ) from exc
 
+if TYPE_CHECKING:
+    from .rollout import Rollout
+
 __all__ = ["BeerpongEnv", "ENV_ID"]
 
 ENV_ID = "beerpong/BeerPong-v0"
@@ -49,6 +53,8 @@ class BeerpongEnv(gym.Env):
     """See the module docstring."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
+    action_space: spaces.Box
+    observation_space: spaces.Box
 
     def __init__(self, simulator: str = "drake", scenario: str | None = None, cup: float | None = None,
                  scenario_settings: Mapping[str, Any] | None = None,
@@ -58,17 +64,20 @@ class BeerpongEnv(gym.Env):
         from .task import task_of
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r} is not supported; use one of {self.metadata['render_modes']}")
+            raise ValueError(f"render_mode {render_mode!r} is not supported; "
+                             f"use one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
         if scenario is None:
-            scenario, default_settings = ("static", {}) if cup is not None else ("shifting", {"every": 1, "draw_first": True})
+            scenario, default_settings = (("static", {}) if cup is not None
+                                          else ("shifting", {"every": 1, "draw_first": True}))
         else:
             default_settings = {}
         # the episodes' parts as a run spec has them (its learner is not used: the agent is the learner)
         spec = RunSpec(simulator=simulator, simulator_settings=dict(simulator_settings or {}), scenario=scenario,
                        scenario_settings={**default_settings, **dict(scenario_settings or {})}, cup=cup)
-        self.run_spec = spec.replace(simulator_settings=typed_settings("simulators", simulator, spec.simulator_settings),
-                                 scenario_settings=typed_settings("scenarios", scenario, spec.scenario_settings))
+        self.run_spec = spec.replace(
+            simulator_settings=typed_settings("simulators", simulator, spec.simulator_settings),
+            scenario_settings=typed_settings("scenarios", scenario, spec.scenario_settings))
         self.simulator = build_simulator(simulator, self.run_spec.simulator_settings)
         self.task = task_of(self.simulator)
         self.scenario_name = scenario
@@ -79,7 +88,7 @@ class BeerpongEnv(gym.Env):
         self._scenario = self._make_scenario(0)
         self._episode = 0
         self._cup_distance: float | None = None
-        self.last_rollout_ = None
+        self.last_rollout_: Rollout | None = None
 
     def _make_scenario(self, seed: int):
         from .experiment import build_scenario

@@ -16,9 +16,10 @@ rollouts finished so far (a prefix of the batch).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -61,7 +62,7 @@ class SimulatorSpec:
     options: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def of_run(cls, metadata: dict[str, Any]) -> "SimulatorSpec":
+    def of_run(cls, metadata: dict[str, Any]) -> SimulatorSpec:
         """The simulator a stored run was recorded with: its metadata's ``simulator`` and ``simulator_config``."""
         return cls(str(metadata.get("simulator", "drake")), dict(metadata.get("simulator_config") or {}))
 
@@ -88,7 +89,7 @@ class SerialExecutor:
     def map(self, params: np.ndarray, cups: np.ndarray, record_trajectory: bool = False,
             stop: Callable[[], bool] | None = None) -> list[Rollout]:
         out = []
-        for p, c in zip(params, cups):
+        for p, c in zip(params, cups, strict=True):
             if stop is not None and stop():
                 break
             out.append(self.simulator.simulate(p, c, record_trajectory=record_trajectory))
@@ -131,7 +132,7 @@ def _worker_simulator(spec: SimulatorSpec) -> Any:
 
 def _simulate_chunk(spec: SimulatorSpec, params: np.ndarray, cups: np.ndarray, record: bool) -> list[Rollout]:
     sim = _worker_simulator(spec)
-    return [sim.simulate(p, c, record_trajectory=record) for p, c in zip(params, cups)]
+    return [sim.simulate(p, c, record_trajectory=record) for p, c in zip(params, cups, strict=True)]
 
 
 def _build_on_worker(spec: SimulatorSpec) -> str:
@@ -237,7 +238,8 @@ def dask_client(n_workers: int, scheduler: str | None = None):
 
 
 class DaskExecutor:
-    """Evaluates batches on dask.distributed: a ``LocalCluster`` of ``n_workers`` one-thread processes, or ``scheduler``.
+    """Evaluates batches on dask.distributed: a ``LocalCluster`` of ``n_workers`` one-thread processes, or
+    ``scheduler``.
 
     Each worker builds the simulator once (at start, before the first batch)
     and reuses it.  A batch is cut into tasks of decreasing size
@@ -337,4 +339,5 @@ def make_executor(spec: SimulatorSpec | None, simulator, workers: int,
     """Serial for one worker, else a :class:`DaskExecutor` (on ``scheduler`` if given)."""
     if workers <= 1 and not scheduler:
         return SerialExecutor(simulator)
+    assert spec is not None, "the workers build their simulators from its spec"
     return DaskExecutor(spec, workers, scheduler)

@@ -45,9 +45,10 @@ from __future__ import annotations
 import inspect
 import json
 import os
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -55,7 +56,7 @@ from .errors import ConfigError
 from .learning import LearnResult, run_learning
 from .rollout import Rollout
 from .settings import check_settings
-from .spec import RunSpec
+from .spec import RunSpec, settings_from_pairs
 from .task import Task, task_of
 
 __all__ = ["Experiment", "ExperimentResult", "run", "build_simulator", "build_scenario", "typed_settings",
@@ -95,6 +96,7 @@ def option_defaults(factory: Any, options: Mapping[str, Any]) -> dict[str, Any]:
     from .plugins import resolve
 
     obj = resolve(factory)
+    params: Mapping[str, inspect.Parameter]
     try:
         params = inspect.signature(obj).parameters
     except (TypeError, ValueError):
@@ -126,7 +128,7 @@ def typed_settings(kind: str, name: str, settings: Mapping[str, Any] | Sequence[
     else:
         declared = scenario_options_of(factory)
     if declared is None:
-        return dict(settings) if isinstance(settings, Mapping) else RunSpec(simulator_settings=settings).simulator_settings
+        return dict(settings) if isinstance(settings, Mapping) else settings_from_pairs(settings, "simulator_settings")
     what, option = _SETTING_WORDS[kind]
     return check_settings(settings, declared, f"{kind[:-1]} {name!r}", what=what, option=option)
 
@@ -134,7 +136,8 @@ def typed_settings(kind: str, name: str, settings: Mapping[str, Any] | Sequence[
 _SIMULATORS: dict[str, Any] = {}  # this process's simulators, by name and settings (build_simulator(cached=True))
 
 
-def build_simulator(name: str, settings: Mapping[str, Any] | None = None, *, cached: bool = False) -> Any:
+def build_simulator(name: str, settings: Mapping[str, Any] | Sequence[str] | None = None, *,
+                    cached: bool = False) -> Any:
     """The registered simulator ``name`` with ``settings`` (:func:`typed_settings`).
 
     ``cached``: this process's simulator of the same name and settings, built once (a worker's: a Drake
@@ -186,7 +189,8 @@ def setup_learner(learner: Any, simulator: Any, seed: int, initial: np.ndarray |
     return task
 
 
-def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_params: int | None = None) -> list[Rollout]:
+def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool,
+                    n_params: int | None = None) -> list[Rollout]:
     """Rollouts of every run in ``paths``; refuses other simulator configurations unless ``allow_mixed``.
 
     Runs whose policies have another number of parameters than ``n_params`` are refused whatever
@@ -199,7 +203,8 @@ def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool, n_pa
         with open_store(path) as store:
             runs = store.runs()
             if not runs:
-                raise ConfigError(f"warm-start file {path!r} holds no runs", "record rollouts first (bp learn --out FILE)")
+                raise ConfigError(f"warm-start file {path!r} holds no runs",
+                                  "record rollouts first (bp learn --out FILE)")
             for run in runs:
                 stored = run.metadata.get("n_params")
                 if n_params is not None and stored is not None and int(stored) != n_params:
@@ -274,7 +279,7 @@ class Experiment:
         return resolve(get_registry().get("learners", name).factory)
 
     # ------------------------------------------------------------------ build
-    def build(self) -> "Experiment":
+    def build(self) -> Experiment:
         """Assemble simulator, learner (set up), scenario, warm start and model; idempotent.  Returns self."""
         if self._built:
             return self
@@ -335,7 +340,7 @@ class Experiment:
     def run(self, *, out: str | os.PathLike | None = None, writer: Any = None,
             on_rollout: Callable[[int, Rollout], None] | None = None,
             until: Callable[[LearnResult], bool] | None = None,
-            on_open: Callable[[Any], None] | None = None) -> "ExperimentResult":
+            on_open: Callable[[Any], None] | None = None) -> ExperimentResult:
         """Run the learning loop for the spec's budget, once.
 
         With ``out``, every rollout is appended to a new run in that HDF5 store
@@ -358,8 +363,9 @@ class Experiment:
         workers_spec = SimulatorSpec(spec.simulator, dict(spec.simulator_settings)) if spec.workers > 1 else None
         executor = make_executor(workers_spec, self.simulator_, spec.workers)
         result = ExperimentResult(learner=self.learner_)
-        budget = {"n_rollouts": spec.rollouts, "n_updates": spec.updates}
-        loop = dict(executor=executor, on_rollout=on_rollout, record_trajectory=spec.record_trajectory, until=until)
+        budget: dict[str, Any] = {"n_rollouts": spec.rollouts, "n_updates": spec.updates}
+        loop: dict[str, Any] = dict(executor=executor, on_rollout=on_rollout,
+                                    record_trajectory=spec.record_trajectory, until=until)
         try:
             if out is None:
                 learned = run_learning(self.simulator_, self.learner_, self.scenario_, writer=writer, **budget, **loop)
@@ -381,7 +387,7 @@ class Experiment:
         return result
 
 
-def run(spec: RunSpec, **options: Any) -> "ExperimentResult":
+def run(spec: RunSpec, **options: Any) -> ExperimentResult:
     """Run ``spec``: ``Experiment(spec).run(**options)`` (``out=``, ``on_rollout=``, ``until=``, ...)."""
     return Experiment(spec).run(**options)
 

@@ -38,7 +38,8 @@ plugins registering the same name under one hook is an error naming both.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import pluggy
 

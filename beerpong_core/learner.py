@@ -52,7 +52,8 @@ from __future__ import annotations
 
 import inspect
 import typing
-from typing import Any, ClassVar, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -67,7 +68,7 @@ __all__ = ["BaseLearner", "declared_hyperparameters", "nearest_stored_throw", "C
 CAPABILITIES = ("warm_start", "model_file")
 
 
-def declared_hyperparameters(cls: type) -> dict[str, Any]:
+def declared_hyperparameters(cls: type[Any]) -> dict[str, Any]:
     """``name -> type`` of the keyword arguments of ``cls.__init__``, from their annotations.
 
     An argument without an annotation gets the type of its default.  ``*args``
@@ -78,7 +79,7 @@ def declared_hyperparameters(cls: type) -> dict[str, Any]:
         return {}
     try:
         hints = typing.get_type_hints(init)
-    except Exception:  # an annotation that does not resolve: fall back to the defaults' types
+    except Exception:  # noqa: BLE001 - an annotation that does not resolve: fall back to the defaults' types
         hints = {}
     out: dict[str, Any] = {}
     for p in list(inspect.signature(init).parameters.values())[1:]:
@@ -98,7 +99,7 @@ class _Hyperparameters:
         cache = cls.__dict__.get("_hyperparameters_cache")
         if cache is None:
             cache = declared_hyperparameters(cls)
-            setattr(cls, "_hyperparameters_cache", cache)
+            setattr(cls, "_hyperparameters_cache", cache)  # noqa: B010 - no class declares it: mypy refuses cls.<name>
         return cache
 
 
@@ -131,7 +132,11 @@ class BaseLearner:
     capabilities: ClassVar[frozenset[str]] = frozenset({"warm_start"})
     #: How many parameter vectors one ``ask`` returns (a property where it depends on a hyperparameter or on
     #: ``n_params_``; it is read after ``setup``).
-    batch_size: ClassVar[int] = 1
+    if typing.TYPE_CHECKING:  # read-only to the type checker, so that a subclass may make it a property
+        @property
+        def batch_size(self) -> int: ...
+    else:
+        batch_size = 1
     hyperparameters: ClassVar[Mapping[str, Any]] = _Hyperparameters()  # type: ignore[assignment]
 
     # ------------------------------------------------------------ sklearn-like
@@ -153,7 +158,8 @@ class BaseLearner:
               task: Any = None) -> None:
         low, high = (np.asarray(b, dtype=float) for b in bounds)
         if low.shape != (n_params,) or high.shape != (n_params,) or np.any(low > high):
-            raise ConfigError(f"bad parameter bounds for {n_params} parameters", "give (low, high) arrays with low <= high")
+            raise ConfigError(f"bad parameter bounds for {n_params} parameters",
+                              "give (low, high) arrays with low <= high")
         self.n_params_ = int(n_params)
         self.low_, self.high_ = low, high  # (n_params,) each
         self.rng_ = np.random.default_rng(seed)
@@ -199,8 +205,8 @@ class BaseLearner:
             self.warm_start_summary_ = (f"{self.name} starts from one of {len(self.prior_)} stored throws ({how}; "
                                         f"cup {float(cup_position[1]):.2f} m)")
         else:
-            self.warm_start_summary_ = (f"{self.name}: none of the {len(self.prior_)} stored throws bounced twice, table "
-                                        "first, within the limits: it starts from its initial policy")
+            self.warm_start_summary_ = (f"{self.name}: none of the {len(self.prior_)} stored throws bounced twice, "
+                                        "table first, within the limits: it starts from its initial policy")
 
     def ask(self, cup_position: np.ndarray) -> np.ndarray:
         self._require_setup("ask")

@@ -24,8 +24,9 @@ Batches and cups:
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -210,7 +211,7 @@ class _StopFlag:
         self.set = True
         self.signum = signum
 
-    def __enter__(self) -> "_StopFlag":
+    def __enter__(self) -> _StopFlag:
         import signal
 
         from .stop_signals import handling

@@ -43,9 +43,11 @@ def _read(path: str, n_params: int) -> Any:
         raw = p.read_bytes()[:MAX_FILE_BYTES]
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path!r} is not a text file (byte {exc.start} is not UTF-8)", f"{example} as JSON") from None
+        raise ConfigError(f"{path!r} is not a text file (byte {exc.start} is not UTF-8)",
+                          f"{example} as JSON") from None
     except OSError as exc:
-        raise ConfigError(f"cannot read {path!r}: {exc.strerror or exc}", "check the path and its permissions") from None
+        raise ConfigError(f"cannot read {path!r}: {exc.strerror or exc}",
+                          "check the path and its permissions") from None
     if not text.strip():
         raise ConfigError(f"parameter file {path!r} is empty", example)
     depth = 0

@@ -15,8 +15,8 @@ call them.  Each returns the ``Figure``; :func:`save` writes it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -36,7 +36,7 @@ def _pyplot():
 
 
 def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = None, labels: Sequence[str] | None = None,
-              cups: Sequence[np.ndarray] = (), order: Sequence[int] | None = None):
+              cups: Sequence[np.ndarray] = (), order: Sequence[int] | np.ndarray | None = None):
     """Ball paths (``ball_trajectory`` of each rollout) in the y-z plane, with table, cup and bounces.
 
     The cups drawn are the rollouts' and ``cups`` (positions (3,) more, e.g. the cup of a throw not yet made).
@@ -55,7 +55,7 @@ def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = No
     norm = Normalize(float(numbers.min()), float(max(numbers.max(), numbers.min() + 1))) if many else None
     ys: list[float] = []
     for i, r in enumerate(rollouts):
-        colour = cmap(norm(numbers[i])) if many else "tab:orange"
+        colour = cmap(norm(numbers[i])) if norm is not None else "tab:orange"
         label = labels[i] if labels is not None else None
         if r.ball_trajectory is not None and len(r.ball_trajectory):
             traj = np.asarray(r.ball_trajectory, dtype=float)  # (n, 4) [t, x, y, z]

@@ -25,9 +25,10 @@ from __future__ import annotations
 import importlib.metadata
 import sys
 import warnings
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from types import ModuleType
-from typing import Any, Callable, Iterable, Mapping
+from types import FrameType, ModuleType
+from typing import Any
 
 import pluggy
 
@@ -69,8 +70,9 @@ class Lazy:
                 for part in name.split("."):
                     obj = getattr(obj, part)
             except ImportError as exc:
-                raise PluginError(f"{self!r}: module {module!r} does not import ({type(exc).__name__}: {exc})",
-                                  "install the distribution that provides it, or fix the name in its registration") from None
+                raise PluginError(
+                    f"{self!r}: module {module!r} does not import ({type(exc).__name__}: {exc})",
+                    "install the distribution that provides it, or fix the name in its registration") from None
             except AttributeError:
                 raise PluginError(f"{self!r}: module {module!r} has no {name!r}",
                                   "fix the name in the plugin's registration (bp plugins --check finds this)") from None
@@ -161,12 +163,12 @@ def resolve(factory: Any) -> Any:
     return factory.resolve() if isinstance(factory, Lazy) else factory
 
 
-def _one_line(text: str, limit: int = 300) -> str:
+def _one_line(text: object, limit: int = 300) -> str:
     text = " ".join(str(text).split())
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def call_factory(entry: "Entry", options: Mapping[str, Any] | None = None, *, given_as: str = "options",
+def call_factory(entry: Entry, options: Mapping[str, Any] | None = None, *, given_as: str = "options",
                  **fixed: Any) -> Any:
     """``entry.factory(**fixed, **options)``: a registered simulator, learner or scenario built with a user's options.
 
@@ -184,11 +186,11 @@ def call_factory(entry: "Entry", options: Mapping[str, Any] | None = None, *, gi
         return entry.factory(**fixed, **options)
     except BeerpongError:
         raise
-    except Exception as exc:  # noqa: BLE001 - a plugin's own exception, of whatever type
+    except Exception as exc:  # a plugin's own exception, of whatever type
         raise _factory_error(entry, options, fixed, given_as, exc) from exc
 
 
-def _factory_error(entry: "Entry", options: dict[str, Any], fixed: dict[str, Any], given_as: str,
+def _factory_error(entry: Entry, options: dict[str, Any], fixed: dict[str, Any], given_as: str,
                    exc: Exception) -> BeerpongError:
     kind = entry.kind[:-1]
     source = f"plugin {entry.plugin!r}"
@@ -242,7 +244,8 @@ class Registry:
             close = difflib.get_close_matches(name, list(table), n=1)
             hint = f"did you mean {close[0]!r}? " if close else ""
             raise PluginError(f"no {kind[:-1]} named {name!r} is registered (known: {known})",
-                              f"{hint}check the spelling, or install the plugin that provides it (`bp plugins` lists them)")
+                              f"{hint}check the spelling, or install the plugin that provides it "
+                              "(`bp plugins` lists them)")
         return table[name]
 
 
@@ -250,7 +253,7 @@ _state: dict[str, Any] = {}
 
 
 def _source_of(plugin: object, pm: pluggy.PluginManager) -> tuple[str, str, str]:
-    name = pm.get_name(plugin) or getattr(plugin, "__name__", repr(plugin))
+    name = pm.get_name(plugin) or str(getattr(plugin, "__name__", repr(plugin)))
     dist = _state.get("dists", {}).get(name)
     if dist is None:
         return name, "(not installed)", ""
@@ -281,7 +284,7 @@ def _collect(pm: pluggy.PluginManager) -> Registry:
                 impl.function(register)
             except PluginError:
                 raise
-            except Exception as exc:  # a broken plugin must not break beerpong
+            except Exception as exc:  # noqa: BLE001 - a broken plugin must not break beerpong
                 _warn(f"beerpong plugin {plugin_name!r} failed in bp_register_{kind}: {type(exc).__name__}: {exc}")
                 registry.broken.append((plugin_name, f"{type(exc).__name__}: {exc}"))
     return registry
@@ -295,7 +298,7 @@ def _load_entry_points(pm: pluggy.PluginManager) -> list[tuple[str, str]]:
             continue
         try:
             module = ep.load()
-        except Exception as exc:  # ImportError, SyntaxError, anything: warn and go on
+        except Exception as exc:  # noqa: BLE001 - ImportError, SyntaxError, anything: warn and go on
             _warn(f"beerpong plugin {ep.name!r} ({ep.value}) could not be loaded: {type(exc).__name__}: {exc}")
             broken.append((ep.name, f"{type(exc).__name__}: {exc}"))
             continue
@@ -314,7 +317,8 @@ def _warn(message: str) -> None:
     """A :class:`PluginWarning` attributed to the first caller outside beerpong_core and pluggy (a user's own
     line, not this module's: Python prints the source line a warning is attributed to).  ``bp`` prints it as
     one line without any (cli.py)."""
-    level, frame = 1, sys._getframe(0)
+    level = 1
+    frame: FrameType | None = sys._getframe(0)
     while frame is not None and frame.f_globals.get("__name__", "").split(".")[0] in ("beerpong_core", "pluggy"):
         frame, level = frame.f_back, level + 1
     warnings.warn(message, PluginWarning, stacklevel=level)
@@ -330,7 +334,7 @@ def _register(pm: pluggy.PluginManager, plugin: object, name: str | None, broken
     try:
         pm.register(plugin, name=name)
     except pluggy.PluginValidationError as exc:
-        label = name or getattr(plugin, "__name__", repr(plugin))
+        label = name or str(getattr(plugin, "__name__", repr(plugin)))
         _skip(label, f"{_one_line(exc)}; fix: give the function the hook's arguments (beerpong_core.hookspecs)", broken)
         return False
     return True

@@ -27,7 +27,8 @@ import sys
 import threading
 import time
 from collections import deque
-from typing import Any, Callable, TextIO
+from collections.abc import Callable
+from typing import Any, TextIO
 
 __all__ = ["ProgressLines", "EVERY_SECONDS", "EVERY_FRACTION", "ETA_WINDOW", "duration", "is_terminal"]
 

@@ -15,7 +15,8 @@ Units everywhere: metres, seconds, radians, world frame with ``z`` up and
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -159,7 +160,8 @@ class Learner(Protocol):
         ...
 
     def tell(self, rollouts: Sequence[Rollout]) -> None:
-        """Observe the rollouts of the last ``ask``, in the same order (a prefix when the run ended inside the batch)."""
+        """Observe the rollouts of the last ``ask``, in the same order (a prefix when the run ended inside the
+        batch)."""
         ...
 
     def get_params(self) -> dict[str, Any]:

@@ -23,9 +23,10 @@ stored.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from .comparison import DEFAULT_TOLERANCE, Comparison, compare_many
 from .errors import ConfigError

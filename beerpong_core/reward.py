@@ -49,8 +49,8 @@ floor after touching the cup is no success, even if it ends in the cup.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -86,7 +87,7 @@ class Bounce:
         return {"time": self.time, "position": self.position.tolist(), "body": self.body}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "Bounce":
+    def from_dict(cls, d: Mapping[str, Any]) -> Bounce:
         return cls(time=d["time"], position=d["position"], body=d["body"])
 
 
@@ -239,7 +240,7 @@ class Rollout:
 
     __hash__ = None  # type: ignore[assignment]
 
-    def differences(self, other: "Rollout", ignore: tuple[str, ...] = ("ball_trajectory",)) -> list[str]:
+    def differences(self, other: Rollout, ignore: tuple[str, ...] = ("ball_trajectory",)) -> list[str]:
         """The fields in which ``other`` differs from this record, as ``"name: this -> other"`` lines.
 
         Compared as ``==`` compares them (NaN equals NaN, arrays elementwise);
@@ -258,7 +259,7 @@ class Rollout:
             out.append(f"{f.name}: {a!r} -> {b!r}")
         return out
 
-    def replace(self, **changes: Any) -> "Rollout":
+    def replace(self, **changes: Any) -> Rollout:
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------ JSON form
@@ -291,7 +292,7 @@ class Rollout:
         return out
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "Rollout":
+    def from_dict(cls, d: Mapping[str, Any]) -> Rollout:
         def nan(v: Any) -> Any:
             if v is None:
                 return math.nan
@@ -335,7 +336,8 @@ class Rollout:
         c = self.cup_position
         lines.append(f"cup           ({c[0]:+.3f}, {c[1]:+.3f}, {c[2]:+.3f}) m")
         lines.append("d2            " + ("none" if math.isnan(self.d2) else f"{self.d2:.3f} m"))
-        lines.append(f"reward        {self.reward:.4f}" + ("" if math.isnan(self.delta) else f"  (delta={self.delta:.4f} m^2)"))
+        lines.append(f"reward        {self.reward:.4f}"
+                     + ("" if math.isnan(self.delta) else f"  (delta={self.delta:.4f} m^2)"))
         lines.append(f"success       {'yes' if self.success else 'no'}")
         if not math.isnan(self.peak_torque_ratio):
             lines.append(f"torque        peak {self.peak_torque_ratio:.2f} x the limit"

@@ -22,7 +22,8 @@ checked against the factory's ``options`` attribute (name -> type) first.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from .errors import ConfigError
 from .hookspecs import hookimpl
@@ -60,10 +61,12 @@ class ShiftingScenario:
         low = range_low if low is None else float(low)
         high = range_high if high is None else float(high)
         if not (math.isfinite(low) and math.isfinite(high) and low <= high):
-            raise ConfigError(f"bad cup range ({low}, {high})", "give low <= high (--scenario-set low=2.2 --scenario-set high=3.4)")
+            raise ConfigError(f"bad cup range ({low}, {high})",
+                              "give low <= high (--scenario-set low=2.2 --scenario-set high=3.4)")
         if low < range_low - 1e-9 or high > range_high + 1e-9:
             raise ConfigError(f"the shifting range [{low}, {high}] m leaves the simulator's cup range "
-                              f"[{range_low}, {range_high}] m", f"choose low and high within [{range_low}, {range_high}]")
+                              f"[{range_low}, {range_high}] m",
+                              f"choose low and high within [{range_low}, {range_high}]")
         if isinstance(every, bool) or int(every) != every or int(every) < 1:
             raise ConfigError(f"the cup must move every >= 1 rollouts, got {every}", "use --scenario-set every=10")
         self.low, self.high, self.every, self.seed = low, high, int(every), int(seed)
@@ -87,4 +90,5 @@ class ShiftingScenario:
 @hookimpl
 def bp_register_scenarios(register) -> None:
     register("static", StaticScenario, description="the cup stays where it is")
-    register("shifting", ShiftingScenario, description="the paper's shifting cup: a new U[low, high] distance every N rollouts")
+    register("shifting", ShiftingScenario,
+             description="the paper's shifting cup: a new U[low, high] distance every N rollouts")

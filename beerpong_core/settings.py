@@ -21,7 +21,8 @@ import math
 import numbers
 import types
 import typing
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from .errors import ConfigError
 
@@ -101,7 +102,7 @@ def _fits(value: Any, kind: Any) -> bool:
         if origin is tuple and args and Ellipsis not in typing.get_args(kind) and len(value) != len(args):
             return False
         return all(_fits(v, args[min(i, len(args) - 1)]) for i, v in enumerate(value)) if args else True
-    if dataclasses.is_dataclass(kind):
+    if isinstance(kind, type) and dataclasses.is_dataclass(kind):
         return isinstance(value, (kind, Mapping))
     if isinstance(kind, type):
         return isinstance(value, kind)
@@ -143,7 +144,8 @@ def check_settings(settings: Mapping[str, Any] | Sequence[str], declared: Mappin
     if isinstance(settings, (list, tuple)):
         return parse_settings(settings, declared, owner, option=option, what=what)
     out = {}
-    for key, value in dict(settings).items():
+    # anything but a list or tuple is read as a mapping (dict() refuses what is not one)
+    for key, value in dict(typing.cast(Mapping[str, Any], settings)).items():
         if key not in declared:
             raise _unknown(key, declared, owner, what)
         kind = declared[key]

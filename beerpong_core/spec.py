@@ -31,12 +31,13 @@ import dataclasses
 import math
 import numbers
 import os
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 from .errors import BeerpongError, ConfigError
 
-__all__ = ["RunSpec", "DEFAULT_ROLLOUTS", "SPEC_VERSION"]
+__all__ = ["RunSpec", "DEFAULT_ROLLOUTS", "SPEC_VERSION", "settings_from_pairs"]
 
 #: The budget of a spec that names neither ``rollouts`` nor ``updates``.
 DEFAULT_ROLLOUTS = 100
@@ -92,7 +93,7 @@ class RunSpec:
         for name in _SETTINGS:
             value = getattr(self, name)
             if isinstance(value, (list, tuple)):  # KEY=VALUE texts, as a command line gives them
-                value = _pairs(value, name)
+                value = settings_from_pairs(value, name)
             if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
                 raise ConfigError(f"{name} must map setting names to values, got {value!r}",
                                   f"give {name}={{'key': value}}")
@@ -128,7 +129,7 @@ class RunSpec:
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}", f"give {name}=True")
 
     # ------------------------------------------------------------------ forms
-    def replace(self, **changes: Any) -> "RunSpec":
+    def replace(self, **changes: Any) -> RunSpec:
         """A copy with ``changes`` (checked as a new spec is); a new budget replaces the old one."""
         if "rollouts" in changes and "updates" not in changes:
             changes["updates"] = None
@@ -136,7 +137,7 @@ class RunSpec:
             changes["rollouts"] = None
         return dataclasses.replace(self, **changes)
 
-    def with_paths_resolved(self) -> "RunSpec":
+    def with_paths_resolved(self) -> RunSpec:
         """The spec with its warm-start and model paths made absolute (as stored: a rerun from another directory
         finds the same files)."""
         return self.replace(warm_start=tuple(os.path.abspath(p) for p in self.warm_start),
@@ -185,7 +186,7 @@ class RunSpec:
         return {"version": SPEC_VERSION, **d}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "RunSpec":
+    def from_dict(cls, d: Mapping[str, Any]) -> RunSpec:
         """The spec :meth:`to_dict` gave (a :class:`ConfigError` naming what is wrong with any other dict)."""
         if not isinstance(d, Mapping):
             raise ConfigError(f"a run spec is a JSON object, got {type(d).__name__}", "give the dict to_dict made")
@@ -205,7 +206,7 @@ class RunSpec:
 
 
     @classmethod
-    def of_run(cls, metadata: Mapping[str, Any], n_rollouts: int) -> tuple["RunSpec", bool]:
+    def of_run(cls, metadata: Mapping[str, Any], n_rollouts: int) -> tuple[RunSpec, bool]:
         """``(spec, stored)``: the spec a stored run carries (``stored`` True), or, for a run recorded before
         runs carried one, the spec its metadata describe (``stored`` False): its learner with every
         hyperparameter it recorded, its scenario with the options its configuration shows, its seed, cup,
@@ -249,10 +250,16 @@ def _declared_options(scenario: str, config: Mapping[str, Any]) -> dict[str, Any
 _EXAMPLES = {"learner": "osp", "simulator": "drake", "scenario": "static"}
 
 
-def _pairs(items: Any, name: str) -> dict[str, str]:
-    """``["key=value", ...]`` as ``{key: "value"}`` (typed when the run is assembled); a repeated key is refused."""
+def settings_from_pairs(items: Iterable[Any], name: str) -> dict[str, str]:
+    """``["key=value", ...]`` as ``{key: "value"}`` (typed when the run is assembled); a repeated key is refused.
+
+    ``name``: the spec's field they are for (``"learner_settings"``, ``"simulator_settings"`` or
+    ``"scenario_settings"``), which names the command-line option in the errors.  A spec given such a list
+    for one of those fields reads it with this.
+    """
     out: dict[str, str] = {}
-    option = {"learner_settings": "--set", "simulator_settings": "--sim-set", "scenario_settings": "--scenario-set"}[name]
+    option = {"learner_settings": "--set", "simulator_settings": "--sim-set",
+              "scenario_settings": "--scenario-set"}[name]
     for item in items:
         key, sep, value = str(item).partition("=")
         key = key.strip()

@@ -101,11 +101,12 @@ def best_throw(path: str, run: str | None = None, cup: float | None = None, succ
     with open_store(path) as store:
         wanted = run_id(store, path, run)
         found = rows(store, wanted)
-        numbered = {int(i.run_id.rsplit("-", 1)[-1]): i.run_id for i in store.runs() if i.run_id.rsplit("-", 1)[-1].isdigit()}
+        numbered = {int(i.run_id.rsplit("-", 1)[-1]): i.run_id for i in store.runs()
+                    if i.run_id.rsplit("-", 1)[-1].isdigit()}
         at_cup = None
         if cup is not None:  # the store's own cup filter decides what is at the cup
-            chosen = store.arrays(run=wanted, cup=cup)
-            at_cup = {(numbered.get(int(n)), int(k)) for n, k in zip(chosen["run"], chosen["index"])}
+            there = store.arrays(run=wanted, cup=cup)
+            at_cup = {(numbered.get(int(n)), int(k)) for n, k in zip(there["run"], there["index"], strict=True)}
     chosen = [(rid, k, r) for rid, k, r in found
               if (at_cup is None or (rid, k) in at_cup) and (not successes or (r.success and r.safe))]
     if not chosen:

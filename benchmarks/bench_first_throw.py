@@ -80,12 +80,13 @@ def main() -> int:
             print(json.dumps(rows[-1]), flush=True)
     first = [r["first_throw_s"] for r in rows]
     summary = {"median_first_throw_s": float(np.median(first)), "range_first_throw_s": [min(first), max(first)],
-               "median_wall_s": float(np.median([r["wall_s"] for r in rows])), "within_3s": sum(f <= 3.0 for f in first),
-               "runs": len(rows)}
+               "median_wall_s": float(np.median([r["wall_s"] for r in rows])),
+               "within_3s": sum(f <= 3.0 for f in first), "runs": len(rows)}
     print(json.dumps(summary, indent=1))
     if args.out:
-        result = {"benchmark": "first_throw", "store": args.store, "seed": args.seed, "shipped_fits": not args.no_shipped,
-                  "environment": environment([sys.executable, *sys.argv]), "runs": rows, "summary": summary}
+        result = {"benchmark": "first_throw", "store": args.store, "seed": args.seed,
+                  "shipped_fits": not args.no_shipped, "environment": environment([sys.executable, *sys.argv]),
+                  "runs": rows, "summary": summary}
         Path(args.out).write_text(json.dumps(result, indent=1))
     return 0
 

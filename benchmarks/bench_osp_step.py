@@ -19,7 +19,6 @@ import json
 import statistics
 import sys
 import time
-
 from pathlib import Path
 
 import numpy as np

@@ -28,7 +28,8 @@ import platform
 import statistics
 import sys
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     total, arm, ball = [], [], []
     statuses: collections.Counter[str] = collections.Counter()
     successes, rewards = 0, []
-    for p, c in zip(params, cups):
+    for p, c in zip(params, cups, strict=True):
         t0 = time.perf_counter()
         r = sim.simulate(p, c)
         total.append(time.perf_counter() - t0)

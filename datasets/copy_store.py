@@ -40,7 +40,7 @@ def copy_store(source: Path, out: Path) -> None:
             out, learner=m["learner"], learner_params=m["learner_params"], scenario=m["scenario"],
             scenario_config=m["scenario_config"], simulator=m["simulator"], simulator_config=m["simulator_config"],
             seed=m.get("seed"), extra=m["extra"], n_params=m["n_params"], spec=m.get("spec"))
-        for r, iteration, sample in zip(rollouts, arrays["iteration"], arrays["sample"]):
+        for r, iteration, sample in zip(rollouts, arrays["iteration"], arrays["sample"], strict=True):
             writer.append(r, iteration=int(iteration), sample=int(sample))
         assert writer.run_id == info.run_id, (writer.run_id, info.run_id)
         writer.close(error=info.error)
@@ -66,7 +66,8 @@ def check_copy(source: Path, out: Path) -> None:
         xa, xb = a.arrays(), b.arrays()
         assert set(xa) == set(xb)
         for key, value in xa.items():
-            assert value.dtype == xb[key].dtype and np.array_equal(value, xb[key], equal_nan=value.dtype.kind == "f"), key
+            assert value.dtype == xb[key].dtype, key
+            assert np.array_equal(value, xb[key], equal_nan=value.dtype.kind == "f"), key
         print(f"{out}: {len(ra)} runs, {len(xa['reward'])} rollouts, each equal to {source}'s; checksums on every "
               f"dataset ({source.stat().st_size:,} -> {out.stat().st_size:,} bytes)")
 

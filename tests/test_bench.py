@@ -16,8 +16,8 @@ import json
 import os
 import signal
 import subprocess
-import threading
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -27,7 +27,8 @@ from beerpong_core.store import open_store
 
 pytestmark = [pytest.mark.drake, pytest.mark.slow]
 
-SMALL = ["--learners", "fd,osp", "--trials", "2", "--budget-updates", "fd=1", "--budget-updates", "osp=6", "--seed", "3"]
+SMALL = ["--learners", "fd,osp", "--trials", "2", "--budget-updates", "fd=1", "--budget-updates", "osp=6",
+         "--seed", "3"]
 
 
 def bp(*args, timeout=600, env=None):
@@ -201,7 +202,8 @@ def test_bench_mistakes_are_clean_errors(args, fragment, tmp_path, subprocess_en
     (["--learners", "osp", "--budget-rollouts", "fd=5"], "--budget-rollouts names 'fd', which is not among"),
     (["--learners", "osp", "--cup-range", "3"], "--cup-range '3' is not LOW:HIGH"),
     (["--learners", "osp", "--cup-range", "3:2"], "is not a range of distances"),
-    (["--learners", "osp", "--cups", "none", "--cups", "2.5"], "--cups 'none' is not a distance in metres (nor, given alone, 'random' or 'none')"),
+    (["--learners", "osp", "--cups", "none", "--cups", "2.5"],
+     "--cups 'none' is not a distance in metres (nor, given alone, 'random' or 'none')"),
 ])
 def test_bench_run_mistakes_are_one_line_before_anything_starts(args, fragment, tmp_path, monkeypatch):
     from click.testing import CliRunner
@@ -387,7 +389,8 @@ def bp_register_scenarios(register):
 def test_a_third_party_learner_on_a_third_party_scenario_with_figures_report_and_reruns(tmp_path):
     """examples/beerpong-cmaes's learner on the test plugin's scenario: nothing in core names either.  The cup's moves
     come from the stored cups (figure 6's statistics), and every stored trial reruns bit for bit from its spec."""
-    from test_plugins import bp as bp_with, fake_distribution
+    from test_plugins import bp as bp_with
+    from test_plugins import fake_distribution
 
     root = fake_distribution(tmp_path / "site", "beerpong-seesaw", "0.1", {"seesaw": "seesaw_mod"},
                              {"seesaw_mod": SEESAW})

@@ -18,10 +18,10 @@ import pytest
 from click.testing import CliRunner
 
 from beerpong_core import __version__
-from beerpong_core.testing import assert_user_error
-from beerpong_core.comparison import assert_same
 from beerpong_core.cli import cli
+from beerpong_core.comparison import assert_same
 from beerpong_core.rollout import Rollout
+from beerpong_core.testing import assert_user_error
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -440,7 +440,7 @@ def test_store_info_has_a_header_the_cups_successes_and_json():
     from beerpong_core.store import open_store
 
     with open_store(store) as s:
-        for row, run in zip(data["runs"], s.runs()):
+        for row, run in zip(data["runs"], s.runs(), strict=True):
             rollouts = s.rollouts(run=run.run_id)
             assert row["rollouts"] == len(rollouts) and row["successes"] == sum(r.success for r in rollouts)
             assert row["best_reward"] == max(r.reward for r in rollouts)
@@ -454,8 +454,8 @@ def test_store_info_columns_fit_long_learner_scenario_and_simulator_names(tmp_pa
     from beerpong_core.store import RolloutStore
 
     store = tmp_path / "long.h5"
-    for learner, scenario, simulator, n in (("cmaes-with-restarts", "far-cups-moving-every-5", "mujoco-wam-soft-cup", 3),
-                                             ("osp", "static", "drake", 12)):
+    long_names = ("cmaes-with-restarts", "far-cups-moving-every-5", "mujoco-wam-soft-cup", 3)
+    for learner, scenario, simulator, n in (long_names, ("osp", "static", "drake", 12)):
         with RolloutStore.create_run(store, learner=learner, learner_params={}, scenario=scenario, scenario_config={},
                                      simulator=simulator, simulator_config={"name": simulator}, seed=0) as run:
             for i in range(n):
@@ -467,7 +467,7 @@ def test_store_info_columns_fit_long_learner_scenario_and_simulator_names(tmp_pa
     header, *rows = result.stdout.splitlines()
     data = json.loads(CliRunner().invoke(cli, ["store", "info", str(store), "--json"]).stdout)["runs"]
     assert len(rows) == len(data) == 2
-    for line, run in zip(rows, data):
+    for line, run in zip(rows, data, strict=True):
         for name, value in (("run", run["run"]), ("learner", run["learner"]), ("scenario", run["scenario"]),
                             ("cups (m)", ", ".join(f"{c:g}" for c in run["cups"])), ("simulator", run["simulator"]),
                             ("state", run["state"])):

@@ -72,7 +72,8 @@ def test_nan_equals_nan_and_a_nan_against_a_number_is_infinitely_far():
 
 def test_compare_many_pools_the_largest_and_labels_the_changes():
     a, b = _rollout(), _rollout(reward=0.5)
-    c = compare_many([a, b], [a.replace(reward=0.9 + 1e-9), b.replace(success=False)], labels=["run-0000:0", "run-0000:1"])
+    c = compare_many([a, b], [a.replace(reward=0.9 + 1e-9), b.replace(success=False)],
+                     labels=["run-0000:0", "run-0000:1"])
     assert c.n_compared == 2 and c.n_identical == 0 and not c.same
     assert c.outcome_changes == ("run-0000:1: success: True -> False",)
     assert c.largest["reward"].absolute == pytest.approx(1e-9)
@@ -91,4 +92,5 @@ def test_a_bad_tolerance_is_refused():
 def test_within_the_tolerance_is_exactly_the_rule(value, gap):
     a = _rollout(end_time=value)
     c = compare(a, a.replace(end_time=value + gap))
-    assert c.within_tolerance == (abs((value + gap) - value) <= DEFAULT_TOLERANCE * max(1.0, abs(value), abs(value + gap)))
+    assert c.within_tolerance == (abs((value + gap) - value)
+                                  <= DEFAULT_TOLERANCE * max(1.0, abs(value), abs(value + gap)))

@@ -28,8 +28,17 @@ from beerpong_core.plugins import Entry, Lazy, get_registry
 from beerpong_core.rollout import Rollout
 from beerpong_core.scenarios import ShiftingScenario
 from beerpong_core.task import Task
-from beerpong_core.testing import (CheckSkipped, LineSimulator, check_learner, check_scenario, learner_checks,
-                                   parametrize_with_checks, registry_checks, scenario_checks, simulator_checks)
+from beerpong_core.testing import (
+    CheckSkipped,
+    LineSimulator,
+    check_learner,
+    check_scenario,
+    learner_checks,
+    parametrize_with_checks,
+    registry_checks,
+    scenario_checks,
+    simulator_checks,
+)
 
 CHECKS = registry_checks()
 

@@ -9,10 +9,10 @@ import pytest
 
 pytest.importorskip("pydrake")
 
-from click.testing import CliRunner  # noqa: E402
+from click.testing import CliRunner
 
-from beerpong_core.cli import cli  # noqa: E402
-from beerpong_core.store import config_hash, open_store  # noqa: E402
+from beerpong_core.cli import cli
+from beerpong_core.store import config_hash, open_store
 
 DATA = Path(__file__).resolve().parents[1] / "datasets"
 

@@ -128,8 +128,9 @@ def test_rollout_equals_plain_zoh_loop(goal_filter, tau):
     t = np.arange(n + 1) * DT
     k = c.alpha_y * c.beta_y / tau**2
     ydd_ref = np.array([
-        k * (reference_filtered_goal(c, ti, 1.1, -0.3) - yi) - c.alpha_y / tau * ydi + reference_forcing(c, ti, WEIGHTS) / tau**2
-        for ti, yi, ydi in zip(t, y_ref, yd_ref)
+        k * (reference_filtered_goal(c, ti, 1.1, -0.3) - yi) - c.alpha_y / tau * ydi
+        + reference_forcing(c, ti, WEIGHTS) / tau**2
+        for ti, yi, ydi in zip(t, y_ref, yd_ref, strict=True)
     ])
     np.testing.assert_allclose(ydd, ydd_ref, rtol=0, atol=1e-7)
 

@@ -11,7 +11,7 @@ gym = pytest.importorskip("gymnasium")
 pytest.importorskip("pydrake")
 pytestmark = pytest.mark.drake
 
-from beerpong_core.envs import ENV_ID, BeerpongEnv  # noqa: E402
+from beerpong_core.envs import ENV_ID, BeerpongEnv  # noqa: E402 - it imports gymnasium, skipped above if absent
 
 
 @pytest.fixture(scope="module")

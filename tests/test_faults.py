@@ -148,7 +148,7 @@ def test_a_kill_at_each_step_of_writing_loses_at_most_the_append_in_flight(tmp_p
         assert not path.exists()  # a store killed while being created never appears half-made
     else:
         with open_store(path) as store:
-            runs = store.runs()
+            store.runs()  # the run list reads too
             rows = store.rollouts()
         if existing:
             assert rows[:1] == first  # the earlier run intact, whatever happened to the new one

@@ -34,5 +34,6 @@ def test_openblas_uses_the_asked_core():
     threadpoolctl = pytest.importorskip("threadpoolctl")
     import numpy  # noqa: F401 - loads numpy's OpenBLAS
 
-    cores = {info.get("architecture") for info in threadpoolctl.threadpool_info() if info.get("internal_api") == "openblas"}
+    cores = {info.get("architecture") for info in threadpoolctl.threadpool_info()
+             if info.get("internal_api") == "openblas"}
     assert cores and {c.lower() for c in cores} == {core.lower()}, (cores, core)

@@ -17,10 +17,10 @@ through click's ``CliRunner`` except where a signal has to reach it.
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
 import os
-
-import json
 import shutil
 import signal
 import subprocess
@@ -36,10 +36,10 @@ from click.testing import CliRunner
 from hypothesis import given
 from hypothesis import strategies as st
 
-from beerpong_core.testing import assert_user_error, last_json
 from beerpong_core.cli import cli
 from beerpong_core.rollout import STATUSES, Bounce, Rollout
 from beerpong_core.store import RolloutStore, config_hash, open_store
+from beerpong_core.testing import assert_user_error, last_json
 
 pytestmark = pytest.mark.drake
 pytest.importorskip("pydrake")
@@ -160,7 +160,8 @@ def test_learn_off_a_terminal_prints_progress_lines_and_quiet_prints_none(tmp_pa
     counts = [int(m.group(1)) for m in lines]
     assert counts == sorted(set(counts)) and counts[-1] == 12 and lines[-1].group(2) == "100" and len(lines) <= 11
     # the summary: the successes beside the reward, and what tells them apart; the last line agrees with it
-    successes_line, reward_line = [line for line in run.stdout.splitlines() if line.startswith(("successes ", "reward "))]
+    successes_line, reward_line = [line for line in run.stdout.splitlines()
+                                   if line.startswith(("successes ", "reward "))]
     successes = int(re.match(r"successes (\d+) of 12", successes_line).group(1))
     best = float(reward_line.split()[2].rstrip(";"))
     assert int(lines[-1].group(3)) == successes and abs(float(lines[-1].group(4)) - best) <= 5e-4
@@ -213,7 +214,7 @@ def test_progress_lines_every_tenth_or_ten_seconds_and_an_eta_from_batches():
     # a slow run, a rollout every 2.5 s: a line every 10 s, long before a tenth of it (100 rollouts) is done
     stamps, _ = _lines_of(1000, [(2.5, 1)] * 60)
     times = [t for t, _ in stamps]
-    assert len(times) == 15 and all(abs(b - a - 10.0) < 1e-9 for a, b in zip(times, times[1:]))
+    assert len(times) == 15 and all(abs(b - a - 10.0) < 1e-9 for a, b in itertools.pairwise(times))
     assert stamps[0][1].startswith("fd on drake: 4/1000 rollouts (0 %) in 10s, 0 successes, best reward 0.500, ETA")
     # quiet, or a terminal: nothing (bp learn draws its bar there)
     assert _lines_of(200, [(1.0, 20)] * 10, quiet=True)[0] == []
@@ -374,8 +375,8 @@ def test_sigterm_and_sighup_stop_like_ctrl_c(tmp_path, subprocess_env, sig, code
 def test_nohup_s_sighup_leaves_the_run_going(tmp_path, subprocess_env):
     """nohup starts bp with SIGHUP ignored; the run's handler replaced that, and a closed terminal stopped it."""
     out = tmp_path / "nohup.h5"
-    cmd = [sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "1000", "--out", str(out),
-           "--quiet"]
+    cmd = [sys.executable, "-m", "beerpong_core.cli", "learn", "--plugin", "fd", "--rollouts", "1000",
+           "--out", str(out), "--quiet"]
 
     def as_nohup() -> None:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
@@ -565,7 +566,7 @@ def test_two_workers_give_the_serial_rollouts_in_order(tmp_path):
         ca, cb = a.arrays(), b.arrays()
         assert b.runs()[0].metadata["extra"]["workers"] == 2
     assert len(ra) == len(rb) == 20
-    for i, (x, y) in enumerate(zip(ra, rb)):
+    for i, (x, y) in enumerate(zip(ra, rb, strict=True)):
         assert x == y, i
     for k in ("iteration", "sample"):
         np.testing.assert_array_equal(ca[k], cb[k])
@@ -588,7 +589,8 @@ def test_chunk_bounds_cover_the_batch_in_order_in_shrinking_tasks(n, workers):
 
 
 def test_a_stop_returns_the_batch_s_finished_prefix_in_order():
-    """DaskExecutor.map on a real LocalCluster: in order and equal to the serial rollouts, whole or (stopped) a prefix."""
+    """DaskExecutor.map on a real LocalCluster: in order and equal to the serial rollouts, whole or (stopped) a
+    prefix."""
     from beerpong_core.executors import DaskExecutor, SerialExecutor, SimulatorSpec
     from beerpong_core.plugins import get_registry
 
@@ -708,8 +710,8 @@ def test_a_killed_worker_is_replaced_and_the_run_completes_with_the_serial_rollo
 def test_ctrl_c_in_the_first_moments_is_a_clean_interrupt(tmp_path, subprocess_env, entry):
     """Ctrl-C within the first second printed click's 'Aborted!' (or a traceback) instead of '(interrupted)';
     at 0.3 s on a loaded machine, while Python still imported click (a raw KeyboardInterrupt, return code -2);
-    and in one of 39 tries a press was swallowed (inside a finaliser) and the run went on to exit 0.  The bp script answers from
-    its first line (about 25 ms after the interpreter starts here: the delays leave it 3x)."""
+    and in one of 39 tries a press was swallowed (inside a finaliser) and the run went on to exit 0.  The bp
+    script answers from its first line (about 25 ms after the interpreter starts here: the delays leave it 3x)."""
     outcomes = []
     for delay in (0.08, 0.15, 0.3, 0.6, 0.9):
         out = tmp_path / f"early{delay}.h5"
@@ -717,7 +719,8 @@ def test_ctrl_c_in_the_first_moments_is_a_clean_interrupt(tmp_path, subprocess_e
             cmd = [str(Path(sys.executable).parent / "bp"), "learn", "--plugin", "fd", "--rollouts", "1000",
                    "--out", str(out), "--quiet"]
             proc = subprocess.Popen(cmd, cwd=out.parent, env=subprocess_env, stdout=subprocess.PIPE,
-                                    stderr=subprocess.PIPE, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                                    stderr=subprocess.PIPE,
+                                    preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         else:
             proc = _start_learning(out, subprocess_env)
         time.sleep(delay)

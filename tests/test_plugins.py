@@ -706,7 +706,7 @@ def test_bp_plugins_columns_fit_long_names_and_details_give_the_real_batch_size(
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("  ") and not ln.startswith("   ")]
     assert len(lines) == len(rows) >= 9
     for column in ("distribution", "version", "description"):  # each column starts where it does on every line
-        starts = {ln.index(r[column], len(r["name"]) + 2) for ln, r in zip(lines, rows)}
+        starts = {ln.index(r[column], len(r["name"]) + 2) for ln, r in zip(lines, rows, strict=True)}
         assert len(starts) == 1, (column, res.stdout)
     details = bp(["plugins", "--details"], root)
     assert details.returncode == 0, details.stderr

@@ -90,7 +90,8 @@ def test_rollout_equality_treats_nan_as_equal():
     pytest.param(full_rollout(), id="full"),
     pytest.param(Rollout(parameters=np.full(N_PARAMS, np.nan), cup_position=CUP, reward=0.0,
                          status="invalid_parameters"), id="invalid"),
-    pytest.param(full_rollout(bounces=(), delta=math.nan, ball_trajectory=None, success=False, flags=()), id="nobounce"),
+    pytest.param(full_rollout(bounces=(), delta=math.nan, ball_trajectory=None, success=False, flags=()),
+                 id="nobounce"),
 ])
 def test_rollout_json_round_trip(rollout):
     d = rollout.to_dict()

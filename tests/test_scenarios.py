@@ -7,6 +7,7 @@ function of ``k`` (any instance, any query order) so runs can be replayed.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -81,7 +82,7 @@ def test_shifting_is_constant_within_a_block_and_changes_between_blocks(every, s
         assert len(set(block)) == 1, (b, block)
     firsts = blocks(s, n_blocks)
     # continuous draws: neighbouring blocks differ (for these seeds they all do)
-    assert all(a != b for a, b in zip(firsts, firsts[1:])), firsts
+    assert all(a != b for a, b in itertools.pairwise(firsts)), firsts
     assert len(set(firsts)) == n_blocks
 
 
@@ -132,7 +133,8 @@ def test_shifting_is_a_pure_function_of_k(seed, every, first_cup, ks, order_seed
         assert a.cup_distance(k) == forward[k]  # asking again changes nothing
     # the same block gives the same value through any of its k
     for k in ks:
-        assert a.cup_distance(k) == a.cup_distance((k // every) * every) == a.cup_distance((k // every) * every + every - 1)
+        first = (k // every) * every
+        assert a.cup_distance(k) == a.cup_distance(first) == a.cup_distance(first + every - 1)
 
 
 def test_shifting_seeds_give_different_schedules_and_config_round_trips():

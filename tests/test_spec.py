@@ -59,7 +59,8 @@ _settings = st.dictionaries(st.text("abcdefgh_", min_size=1, max_size=6), _value
                  simulator_settings=_settings, scenario=st.sampled_from(["static", "shifting"]),
                  scenario_settings=_settings, cup=st.one_of(st.none(), st.floats(2, 3.7)), seed=st.integers(0, 10**6),
                  rollouts=st.integers(1, 500), warm_start=st.lists(st.text("ab/", min_size=1, max_size=5), max_size=2),
-                 model=st.one_of(st.none(), st.just("m.h5")), workers=st.integers(1, 4), record_trajectory=st.booleans()))
+                 model=st.one_of(st.none(), st.just("m.h5")), workers=st.integers(1, 4),
+                 record_trajectory=st.booleans()))
 def test_to_dict_is_json_and_from_dict_gives_the_same_spec(spec):
     text = json.dumps(spec.to_dict())
     assert RunSpec.from_dict(json.loads(text)) == spec

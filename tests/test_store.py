@@ -29,7 +29,6 @@ from hypothesis.extra.numpy import arrays
 
 from beerpong_core.errors import StoreError
 from beerpong_core.rollout import BODIES, STATUSES, Bounce, Rollout
-from beerpong_core.store.layout import COLUMNS
 from beerpong_core.store import (
     FORMAT,
     SCHEMA_VERSION,
@@ -39,6 +38,7 @@ from beerpong_core.store import (
     open_store,
     repair,
 )
+from beerpong_core.store.layout import COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -153,7 +153,8 @@ def rollouts_of(n_params: int) -> st.SearchStrategy[Rollout]:
     fields = {f.name: ACCEPTED.get(f.name, KIND_STRATEGIES[f.metadata["kind"]](n_params))
               for f in dataclasses.fields(Rollout)}
     return st.builds(Rollout, **fields).map(
-        lambda r: r if r.status != "ok" or np.all(np.isfinite(r.parameters)) else r.replace(status="invalid_parameters"))
+        lambda r: r if r.status != "ok" or np.all(np.isfinite(r.parameters))
+        else r.replace(status="invalid_parameters"))
 
 
 @st.composite
@@ -266,7 +267,8 @@ def test_a_field_added_to_the_rollout_alone_is_stored_read_and_exported(tmp_path
     anchor = "    flags: tuple[str, ...] = _field("
     assert text.count(anchor) == 1
     added = ('    spin_rate: float = _field(math.nan, kind="number", units="rad/s", added=True, doc="ball spin")\n'
-             '    landing_point: np.ndarray = _field(_NAN3, kind="vector3", units="m", added=True, doc="first contact")\n')
+             '    landing_point: np.ndarray = _field(_NAN3, kind="vector3", units="m", added=True, '
+             'doc="first contact")\n')
     rollout_py.write_text(text.replace(anchor, added + anchor))
     old = tmp_path / "old.h5"
     write_run(old, [make_rollout(1)])
@@ -421,9 +423,11 @@ def test_the_docs_table_lists_exactly_the_layouts_datasets() -> None:
     rows = _doc_tables()
     listed = {k for k in rows if not k.endswith(" content")}
     layout = {c.name: c for c in (*COLUMNS, *BOOKKEEPING)}
-    assert listed == set(layout), f"docs only: {sorted(listed - set(layout))}; layout only: {sorted(set(layout) - listed)}"
+    assert listed == set(layout), \
+        f"docs only: {sorted(listed - set(layout))}; layout only: {sorted(set(layout) - listed)}"
     for name, col in layout.items():
-        assert rows[name] == _doc_dtype_shape(col), f"{name}: the docs say {rows[name]!r}, the layout {_doc_dtype_shape(col)!r}"
+        assert rows[name] == _doc_dtype_shape(col), \
+            f"{name}: the docs say {rows[name]!r}, the layout {_doc_dtype_shape(col)!r}"
         assert ("Added" in rows[name + " content"]) == col.added, f"{name}: marked as added in the docs iff added"
 
 
@@ -918,7 +922,8 @@ def test_a_store_written_before_the_checksums_reads_as_before_and_says_it_has_no
 
     from beerpong_core.cli import cli
 
-    states = {p: [r["state"] for r in json.loads(CliRunner().invoke(cli, ["store", "info", str(p), "--json"]).stdout)["runs"]]
+    states = {p: [r["state"]
+                  for r in json.loads(CliRunner().invoke(cli, ["store", "info", str(p), "--json"]).stdout)["runs"]]
               for p in (new, old)}
     assert states == {new: ["closed"], old: ["closed, no checksums"]}
 

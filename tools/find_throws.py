@@ -76,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for cup in args.cups:
         res = search(sim, cup, rng, args.pop, args.iters, lambda m: print(m, flush=True))
-        print(f"cup {cup}: {'FOUND reward %.3f' % res['reward'] if res else 'not found'}", flush=True)
+        outcome = f"FOUND reward {res['reward']:.3f}" if res else "not found"
+        print(f"cup {cup}: {outcome}", flush=True)
         if res:
             found.append(res)
     print(f"{time.perf_counter() - t0:.0f} s")

@@ -57,7 +57,8 @@ def main() -> None:
                           & (lands <= cfg.table_center_y + cfg.table_size[1] / 2)))
         on_table += hits
         total += args.n
-        print(f"tau {tau:.1f} start {start} threshold {thr:5.1f}: released {int(np.sum(~np.isnan(rows[:, 0])))}/{args.n}"
+        print(f"tau {tau:.1f} start {start} threshold {thr:5.1f}: "
+              f"released {int(np.sum(~np.isnan(rows[:, 0])))}/{args.n}"
               f", median release {np.nanmedian(rows[:, 0]) * 1e3:6.1f} ms at {np.nanmedian(rows[:, 1]):5.2f} m/s,"
               f" first landing on the table {hits}/{args.n}", flush=True)
     print(f"rule {args.rule}: {on_table} of {total} throws come down on the table first")

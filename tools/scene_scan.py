@@ -86,13 +86,17 @@ def measure(settings: dict, seeds: range, cups: list[float]) -> dict:
     firsts: dict[str, int] = {}
     for x in rows:
         firsts[x["first_body"]] = firsts.get(x["first_body"], 0) + 1
-    share = lambda key: round(sum(bool(x[key]) for x in rows) / n, 3)  # noqa: E731
+
+    def share(key: str) -> float:
+        return round(sum(bool(x[key]) for x in rows) / n, 3)
+
     return {
         "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()},
         "throws": n, "seeds": [seeds.start, seeds.stop - 1], "cups": list(cups),
         "informative": share("informative"), "first_body": firsts,
         "d2_in_range": round(float(np.sum((d2 >= low) & (d2 <= high))) / n, 3),
-        "d2_q10_25_50_75_90": [round(float(q), 2) for q in np.percentile(d2, [10, 25, 50, 75, 90])] if d2.size else None,
+        "d2_q10_25_50_75_90": ([round(float(q), 2) for q in np.percentile(d2, [10, 25, 50, 75, 90])]
+                               if d2.size else None),
         "t2_median_max": [round(float(np.median(t2)), 2), round(float(np.max(t2)), 2)] if t2.size else None,
         "saturated": share("saturated"),
         "peak_torque_ratio_median": round(float(np.nanmedian([x["peak_ratio"] for x in rows])), 2),
@@ -114,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     base = {k: parse_value(v) for k, v in (s.split("=", 1) for s in args.settings)}
     grid = parse_grid(args.grid)
-    combos = [dict(base, **dict(zip(grid, values))) for values in itertools.product(*grid.values())] or [base]
+    combos = [dict(base, **dict(zip(grid, values, strict=True)))
+              for values in itertools.product(*grid.values())] or [base]
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     out = open(args.out, "a") if args.out else None
     with cf.ProcessPoolExecutor(args.jobs) as pool:

@@ -50,10 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     for step, rolls in results.items():
         if step == finest:
             continue
-        d2 = np.array([abs(a.d2 - b.d2) for a, b in zip(rolls, ref) if np.isfinite(a.d2) and np.isfinite(b.d2)])
-        rel = np.array([abs(a.release_time - b.release_time) for a, b in zip(rolls, ref)
+        d2 = np.array([abs(a.d2 - b.d2) for a, b in zip(rolls, ref, strict=True)
+                       if np.isfinite(a.d2) and np.isfinite(b.d2)])
+        rel = np.array([abs(a.release_time - b.release_time) for a, b in zip(rolls, ref, strict=True)
                         if a.released and b.released])
-        flips = sum(a.success != b.success for a, b in zip(rolls, ref))
+        flips = sum(a.success != b.success for a, b in zip(rolls, ref, strict=True))
         out["rows"].append({
             "step_ms": step * 1e3, "d2_shift_median_cm": round(float(np.median(d2)) * 100, 2) if d2.size else None,
             "d2_shift_p90_cm": round(float(np.percentile(d2, 90)) * 100, 2) if d2.size else None,

@@ -35,10 +35,11 @@ import itertools
 import json
 import threading
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -309,7 +310,7 @@ def run_bench(spec: BenchSpec, out: Path, *, workers: int = 1, scheduler: str | 
     return record
 
 
-def _start(client, spec: BenchSpec, out: Path, signals: "_StopSignals") -> BenchSpec:
+def _start(client, spec: BenchSpec, out: Path, signals: _StopSignals) -> BenchSpec:
     """A new bench in ``out``: its cups checked against the simulator's cup range (asked of a worker), the range its
     random cups come from resolved, ``bench.json`` written.  Returns the resolved spec."""
     if spec.cups != "none":
@@ -329,7 +330,7 @@ def _start(client, spec: BenchSpec, out: Path, signals: "_StopSignals") -> Bench
 
 
 def _run_trials(client, spec: BenchSpec, pending: list[Trial], store_path: Path, record: BenchProgress, on_trial,
-                progress, signals: "_StopSignals") -> None:
+                progress, signals: _StopSignals) -> None:
     """Submit ``pending`` to ``client`` and store each trial as it finishes (see :func:`run_bench`)."""
     from distributed import as_completed
 
@@ -456,7 +457,7 @@ class _StopSignals:
         finally:
             self._armed = False
 
-    def __enter__(self) -> "_StopSignals":
+    def __enter__(self) -> _StopSignals:
         from ..stop_signals import handling
 
         self._handling = handling(self._handler)

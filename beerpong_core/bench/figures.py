@@ -62,7 +62,8 @@ def write_figures(summary: dict[str, Any], out: Path) -> list[Path]:
             if firsts:
                 ax.scatter(firsts, i + rng.uniform(-0.15, 0.15, len(firsts)), color=colours[name], s=18, alpha=0.8)
                 ax.plot([np.median(firsts)] * 2, [i - 0.3, i + 0.3], color="black", linewidth=2)
-            ax.text(1.0, i + 0.32, f"{len(firsts)}/{s['trials_done']} succeeded" + (f", {missed} never" if missed else ""),
+            ax.text(1.0, i + 0.32,
+                    f"{len(firsts)}/{s['trials_done']} succeeded" + (f", {missed} never" if missed else ""),
                     fontsize=8)
         ax.set_yticks(range(len(learners)), list(learners))
         ax.set_xscale("log")

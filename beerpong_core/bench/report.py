@@ -64,6 +64,11 @@ def _quantiles(median: Any, quartiles: Any) -> str:
     return f"{_fmt(median)}{'' if quartiles is None else f' ({_fmt(quartiles[0])}-{_fmt(quartiles[1])})'}"
 
 
+def _first_throw_rate(half: dict[str, Any]) -> str:
+    rate = half["first_throw_success_rate"]
+    return "-" if rate is None else f"{rate:.0%} of {half['moves']}"
+
+
 def write_report(summary: dict[str, Any], figures: list[Path], out: Path) -> Path:
     env = summary.get("environment", {})
     spec = summary.get("spec", {})
@@ -101,9 +106,7 @@ def write_report(summary: dict[str, Any], figures: list[Path], out: Path) -> Pat
                f"{s['final_mean_reward']:.3f} |")
         if moving:
             a = s["after_move"]
-            rate = lambda h: "-" if a[h]["first_throw_success_rate"] is None else \
-                f"{a[h]['first_throw_success_rate']:.0%} of {a[h]['moves']}"
-            row += f" {rate('first_half')} / {rate('second_half')} |"
+            row += f" {_first_throw_rate(a['first_half'])} / {_first_throw_rate(a['second_half'])} |"
         lines.append(row)
     lines.append("")
     for fig in figures:

@@ -21,8 +21,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class Trial:
         return {"index": self.index, "spec": self.spec.to_dict()}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "Trial":
+    def from_dict(cls, d: Mapping[str, Any]) -> Trial:
         return cls(int(d["index"]), RunSpec.from_dict(d["spec"]))
 
 
@@ -149,7 +150,7 @@ class BenchSpec:
         """Whether the trials' cups are drawn from the simulator's cup range, not known yet (:meth:`resolved`)."""
         return self.cups == "random" and self.cup_range is None
 
-    def resolved(self, simulator_cup_range: tuple[float, float]) -> "BenchSpec":
+    def resolved(self, simulator_cup_range: tuple[float, float]) -> BenchSpec:
         """The spec with ``cup_range`` the simulator's when it gave none (the range its random cups come from)."""
         if self.cup_range is not None:
             return self
@@ -194,7 +195,7 @@ class BenchSpec:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "BenchSpec":
+    def from_dict(cls, d: Mapping[str, Any]) -> BenchSpec:
         """The spec :meth:`to_dict` gave; a :class:`ConfigError` for any other dict (a bench of another version)."""
         known = set(cls.__dataclass_fields__)
         if not isinstance(d, Mapping) or set(d) - known or "learners" not in d:

@@ -24,7 +24,10 @@ before its ``__main__`` answers Ctrl-C (:mod:`beerpong_core.__main__`), and
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the type checker's view of what __getattr__ gives
+    from .app import cli, main
 
 __all__ = ["cli", "main"]
 

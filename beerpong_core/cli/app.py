@@ -64,7 +64,7 @@ class BpGroup(click.Group):
         for impl in pm.hook.bp_register_commands.get_hookimpls():
             try:
                 impl.function(self)
-            except Exception as exc:  # a broken plugin must not break the CLI
+            except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the CLI
                 click.echo(f"warning: plugin {pm.get_name(impl.plugin)!r} failed to add its commands: "
                            f"{type(exc).__name__}: {exc}", err=True)
 

@@ -45,8 +45,10 @@ def _shared(f):
         click.option("-o", "--out", type=click.Path(file_okay=False), default=None,
                      show_default="bp-bench/SCENARIO-TIME",
                      help="Directory for rollouts.h5, summary.json, the figures and report.md."),
-        click.option("--workers", type=int, default=None, show_default="the machine's cores", help="Local dask workers."),
-        click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Use this dask scheduler's workers instead."),
+        click.option("--workers", type=int, default=None, show_default="the machine's cores",
+                     help="Local dask workers."),
+        click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="Use this dask scheduler's workers instead."),
         click.option("--resume", is_flag=True, help="Continue the bench in --out: run only the trials not stored yet."),
         click.option("-q", "--quiet", is_flag=True, help="No progress lines."),
         click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document on stdout."),
@@ -63,7 +65,9 @@ def _preset(f):
                      help="Comma-separated registered learners (bp plugins)."),
         click.option("--trials", type=int, default=None, show_default="20 static, 10 shifting; fewer with --quick",
                      help="Trials (learning runs per learner)."),
-        click.option("--quick", is_flag=True, help="A miniature of the protocol (static: 6 trials, short budgets; shifting: 2), minutes at most."),
+        click.option("--quick", is_flag=True,
+                     help="A miniature of the protocol (static: 6 trials, short budgets; shifting: 2), "
+                          "minutes at most."),
     ]
     f = _shared(f)
     for option in reversed(options):
@@ -188,7 +192,8 @@ def report_cmd(directory: str, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(summary))
     else:
-        click.echo(f"rebuilt {out / SUMMARY_NAME} and {out / REPORT_NAME} from {summary['stored_trials']} stored trials")
+        click.echo(f"rebuilt {out / SUMMARY_NAME} and {out / REPORT_NAME} from {summary['stored_trials']} "
+                   "stored trials")
 
 
 # --------------------------------------------------------------------------------------------- helpers
@@ -275,7 +280,8 @@ def _budgets(names: tuple[str, ...], **given: tuple[str, ...]) -> dict[str, dict
                 every[what] = n
                 continue
             if name in named:
-                raise ConfigError(f"{name!r} is budgeted twice (--budget-{what} {item})", "give each learner one budget")
+                raise ConfigError(f"{name!r} is budgeted twice (--budget-{what} {item})",
+                                  "give each learner one budget")
             named[name] = {what: n}
     for what, n in every.items():
         for name in names:
@@ -330,8 +336,9 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
         firsts = [i + 1 for i, (r, _, _) in enumerate(result["rows"]) if r.success and r.safe]
         eta = progress.eta()
         where = f"cup {trial.cup:.2f} m" if trial.cup is not None else f"{trial.spec.scenario}'s cups"
-        click.echo(f"[{progress.done:>{len(str(progress.total))}}/{progress.total}] {trial.learner} trial {trial.index} "
-                   f"({where}): first success {firsts[0] if firsts else 'none'} of {len(result['rows'])}, "
+        click.echo(f"[{progress.done:>{len(str(progress.total))}}/{progress.total}] {trial.learner} "
+                   f"trial {trial.index} ({where}): first success {firsts[0] if firsts else 'none'} "
+                   f"of {len(result['rows'])}, "
                    f"{result['seconds']:.1f} s   {counts}"
                    + (f"   ETA {_duration(eta)}" if eta is not None else ""), err=True)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO, cast
 
 import click
 
@@ -22,7 +22,8 @@ def _default_out(learner: str) -> Path:
 
 
 @click.command("learn")
-@click.option("--plugin", "learner_name", required=True, help="Learner to run (bp plugins lists them): fd, power, osp, ...")
+@click.option("--plugin", "learner_name", required=True,
+              help="Learner to run (bp plugins lists them): fd, power, osp, ...")
 @click.option("--scenario", "scenario_name", default="static", show_default=True, help="static, shifting, ...")
 @click.option("--cup", type=float, default=None, show_default="the simulator's default cup", help="Cup distance (m).")
 @click.option("--scenario-set", "scenario_settings", multiple=True, metavar="KEY=VALUE",
@@ -30,7 +31,8 @@ def _default_out(learner: str) -> Path:
 @click.option("--rollouts", "n_rollouts", type=int, default=None, show_default="100 unless --updates",
               help="Stop after N rollouts.")
 @click.option("--updates", "n_updates", type=int, default=None, help="Stop after N learner updates.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initial policy, the learner and the scenario.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seeds the initial policy, the learner and the scenario.")
 @click.option("-o", "--out", type=click.Path(dir_okay=False), default=None,
               show_default="bp-runs/LEARNER-TIME.h5",
               help="HDF5 store for every rollout (appended to as a new run if it exists).")
@@ -97,7 +99,8 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
 
     # click's own ETA extrapolates the first rollouts, which carry the start-up (OSP's first model fits): ours
     # is the rate of the last 30 s (progress.ETA_WINDOW), shown from the third rollout on
-    with click.progressbar(length=total, label=f"{learner_name} on {sim_name}", file=sys.stderr if not quiet else _Null(),
+    with click.progressbar(length=total, label=f"{learner_name} on {sim_name}",
+                           file=sys.stderr if not quiet else cast(TextIO, _Null()),  # written and flushed only
                            show_eta=False, show_pos=True, item_show_func=status) as bar:
         def on_rollout(k: int, r) -> None:
             state["last"] = r.reward
@@ -155,13 +158,14 @@ def spec_of_flags(*, learner_name: str, settings=(), sim_name: str = "drake", si
                   model: str | None = None, workers: int = 1, trajectories: bool = False, **_: Any):
     """The :class:`~beerpong_core.spec.RunSpec` ``bp learn``'s flags give (its paths made absolute); the other
     flags (``**_``: output, JSON, quiet) are not part of the run."""
-    from ..spec import RunSpec
+    from ..spec import RunSpec, settings_from_pairs
 
-    return RunSpec(learner=learner_name, learner_settings=list(settings), simulator=sim_name,
-                   simulator_settings=list(sim_settings), scenario=scenario_name,
-                   scenario_settings=list(scenario_settings), cup=cup, seed=seed, rollouts=n_rollouts,
-                   updates=n_updates, warm_start=tuple(warm), allow_mixed_sim=allow_mixed_sim, model=model,
-                   workers=workers, record_trajectory=trajectories).with_paths_resolved()
+    return RunSpec(learner=learner_name, learner_settings=settings_from_pairs(settings, "learner_settings"),
+                   simulator=sim_name, simulator_settings=settings_from_pairs(sim_settings, "simulator_settings"),
+                   scenario=scenario_name,
+                   scenario_settings=settings_from_pairs(scenario_settings, "scenario_settings"), cup=cup, seed=seed,
+                   rollouts=n_rollouts, updates=n_updates, warm_start=tuple(warm), allow_mixed_sim=allow_mixed_sim,
+                   model=model, workers=workers, record_trajectory=trajectories).with_paths_resolved()
 
 
 class _Null:

@@ -22,7 +22,8 @@ def _registry():
 @click.command("plugins")
 @click.option("--json", "as_json", is_flag=True, help="Print the list (or the check results) as JSON.")
 @click.option("--details", is_flag=True,
-              help="Also list each learner's hyperparameters, capabilities and batch size, and each scenario's options.")
+              help="Also list each learner's hyperparameters, capabilities and batch size, "
+                   "and each scenario's options.")
 @click.option("--check", "run_checks", is_flag=True,
               help="Run the conformance checks (beerpong_core.testing) on every installed plugin; exit 1 if one fails.")
 @click.option("--only", multiple=True, metavar="NAME", help="With --check: only the plugins of this name (repeatable).")
@@ -91,8 +92,8 @@ def plugins_cmd(as_json: bool, details: bool, run_checks: bool, only: tuple[str,
 
 def _plugin_details(kind: str, entry) -> dict[str, Any]:
     """What ``bp plugins --details`` shows of one entry (imports it); an import failure is reported, not raised."""
-    from ..settings import type_name
     from ..plugins import resolve
+    from ..settings import type_name
 
     try:
         obj = resolve(entry.factory)
@@ -102,7 +103,8 @@ def _plugin_details(kind: str, entry) -> dict[str, Any]:
         import inspect
 
         defaults = {p.name: p.default for p in list(inspect.signature(obj.__init__).parameters.values())[1:]}
-        hyper = {k: {"type": type_name(t), "default": defaults.get(k)} for k, t in dict(getattr(obj, "hyperparameters", {})).items()}
+        hyper = {k: {"type": type_name(t), "default": defaults.get(k)}
+                 for k, t in dict(getattr(obj, "hyperparameters", {})).items()}
         batch, set_by = _batch_size_of_class(obj)
         return {"error": None, "hyperparameters": hyper, "capabilities": sorted(getattr(obj, "capabilities", ()) or ()),
                 "batch_size": batch, "batch_size_set_by": set_by}
@@ -119,7 +121,7 @@ def _batch_size_of_class(cls: type) -> tuple[int | None, list[str]]:
     """``(size, set_by)``: how many rollouts one ``ask`` of learner class ``cls`` returns with the default
     hyperparameters (None when it is known only after ``setup``), and what it depends on.
 
-    A class attribute (``batch_size: ClassVar[int] = 1``, BaseLearner's default) is the size, whatever the
+    A class attribute (``batch_size = 1``, BaseLearner's default) is the size, whatever the
     hyperparameters.  A property is read from an instance built with the defaults; what it depends on are the
     hyperparameters and learned state (``n_params_``) its getter reads.
     """
@@ -179,10 +181,10 @@ def _run_plugin_checks(reg, as_json: bool, only: set[str]) -> None:
     checks = [c for c in registry_checks(reg) if not only or c.plugin in only]
     width_kind = max((len(c.kind) for c in checks), default=0)  # columns as wide as their longest entry
     width_plugin = max((len(c.plugin) for c in checks), default=0)
-    results = []
+    results: list[dict[str, Any]] = []
     for check in checks:
-        result = {"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": False, "skipped": False,
-                  "error": None}
+        result: dict[str, Any] = {"kind": check.kind, "plugin": check.plugin, "check": check.name, "ok": False,
+                                  "skipped": False, "error": None}
         try:
             check()
             result["ok"] = True

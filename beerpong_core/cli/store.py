@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -28,12 +29,11 @@ def store_info(path: str, as_json: bool, spec_lines: bool) -> None:
     """
     import numpy as np
 
-    from ..store import open_store
-
     from ..spec import RunSpec
+    from ..store import open_store
     from ..stored import run_state
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     with open_store(path) as store:
         for run in store.runs():
             m = run.metadata
@@ -51,18 +51,19 @@ def store_info(path: str, as_json: bool, spec_lines: bool) -> None:
         click.echo(json.dumps({"store": str(path), "runs": rows}))
         return
     header = ("run", "learner", "scenario", "rollouts", "successes", "best", "cups (m)", "simulator", "state")
-    table = []
+    table: list[tuple[str, ...]] = []
     for r in rows:
-        cups = ", ".join(f"{c:g}" for c in r["cups"][:4]) + (f" (+{len(r['cups']) - 4})" if len(r["cups"]) > 4 else "")
+        more = f" (+{len(r['cups']) - 4})" if len(r["cups"]) > 4 else ""
+        cup_text = ", ".join(f"{c:g}" for c in r["cups"][:4]) + more
         best = "-" if r["best_reward"] is None else f"{r['best_reward']:.3f}"
         table.append((r["run"], str(r["learner"]), str(r["scenario"]), str(r["rollouts"]), str(r["successes"]), best,
-                      cups, f"{r['simulator']} {r['simulator_config_hash']}", r["state"]))
+                      cup_text, f"{r['simulator']} {r['simulator_config_hash']}", r["state"]))
     # every column as wide as its longest entry (a plugin's learner, scenario or simulator name may be long)
     widths = [max([len(h)] + [len(row[i]) for row in table]) for i, h in enumerate(header)]
     numbers = {3, 4, 5}  # right-aligned
     for k, row in enumerate([header, *table]):
         click.echo("  ".join(text.rjust(w) if i in numbers else text.ljust(w)
-                             for i, (text, w) in enumerate(zip(row, widths))).rstrip())
+                             for i, (text, w) in enumerate(zip(row, widths, strict=True))).rstrip())
         if k and spec_lines:  # how the run was made: the bp learn command of its spec
             r = rows[k - 1]
             click.echo(f"    {'made by' if r['spec_stored'] else 'described by its metadata as'}: {r['made_by']}")

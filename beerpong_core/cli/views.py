@@ -71,7 +71,8 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         if best and row is not None:
             raise ConfigError("--best and --rollout both given", "use one of them")
         if row is not None and run_id is None:
-            raise ConfigError("--rollout needs --run", "name the run too: --run 2 --rollout 45 (bp store info lists runs)")
+            raise ConfigError("--rollout needs --run",
+                              "name the run too: --run 2 --rollout 45 (bp store info lists runs)")
         if sim_settings:
             raise ConfigError("--sim-set goes with --params", "a stored throw is replayed with its run's simulator")
         stored, source, metadata = stored_rollout(store, run_id, None if row is None else str(row))
@@ -84,8 +85,8 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         if run_id is not None or row is not None or best:
             raise ConfigError("--run, --rollout and --best select a stored throw", "give a STORE, or drop them")
         sim = build_simulator(sim_name, list(sim_settings))
-        params, cup_distance, source = throw_from_file(params_file, sim.n_params, cup)
-        cup_distance = sim.default_cup if cup_distance is None else cup_distance
+        params, file_cup, source = throw_from_file(params_file, sim.n_params, cup)
+        cup_distance = sim.default_cup if file_cup is None else file_cup
     else:
         raise ConfigError("nothing to replay", "give a STORE (bp replay bp-runs/osp.h5) or --params FILE")
     arr = as_parameters(params, sim.n_params)
@@ -106,6 +107,7 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         comparison = compare(stored, rollout, tolerance)
     written = []
     if html is not None:
+        assert html_out is not None  # the animation is drawn for --html only
         Path(html_out).parent.mkdir(parents=True, exist_ok=True)
         Path(html_out).write_text(html, encoding="utf-8")
         written.append(html_out)
@@ -132,7 +134,7 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         click.echo(f"compared      {first}")
         for line in rest:
             click.echo(f"                {line}")
-        if not comparison.same:
+        if not comparison.same and stored is not None:  # (a comparison is with a stored throw)
             for line in stored.differences(rollout):
                 click.echo(f"                {line}  (stored -> replayed)")
     for path in written:

@@ -50,9 +50,9 @@ def rollout_table(reader, run=None, learner: str | None = None, cup=None) -> dic
     rows: list[dict[str, Any]] = []
     for info, index, d, rollouts in reader._selected(run, learner, cup, None, False):  # each run read once
         names = _parameter_names(dict(info.metadata), int(d["parameters"].shape[1]))
-        for k, r in zip(index, rollouts):
+        for k, r in zip(index, rollouts, strict=True):
             row = _row(info, r, int(k), int(d["iteration"][k]), int(d["sample"][k]))
-            row.update(zip(names, (float(x) for x in r.parameters)))
+            row.update(zip(names, (float(x) for x in r.parameters), strict=True))
             rows.append(row)
     order = list(dict.fromkeys(name for row in rows for name in row)) or list(_row_names())
     return {name: [row.get(name, math.nan if name.startswith("theta_") else "") for row in rows] for name in order}
@@ -63,7 +63,8 @@ def _row_names() -> list[str]:
     from ..rollout import Rollout
 
     class _Info:
-        run_id, metadata = "", {}
+        run_id: str = ""
+        metadata: dict[str, Any] = {}
 
     return list(_row(_Info, Rollout(parameters=np.zeros(1), cup_position=np.zeros(3), reward=0.0), 0, 0, 0))
 
@@ -100,7 +101,7 @@ def _row(info, r, row: int, iteration: int, sample: int) -> dict[str, Any]:
             value = getattr(r, col.name)
             if col.tail == (3,):
                 prefix = _VECTOR_PREFIX.get(col.name, f"{col.name}_")
-                out.update({f"{prefix}{a}": float(v) for a, v in zip(_XYZ, value)})
+                out.update({f"{prefix}{a}": float(v) for a, v in zip(_XYZ, value, strict=True)})
             elif col.codes is not None:
                 out[col.name] = str(value)
             elif col.dtype is np.bool_:

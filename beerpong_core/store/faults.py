@@ -14,7 +14,6 @@ from pathlib import Path
 
 from ..errors import StoreError
 
-
 _REPAIR_COMMAND = "bp store repair {path}"
 _H5CLEAR_COMMAND = "h5clear -s -i {path}"
 

@@ -19,7 +19,7 @@ import h5py
 from ..errors import StoreError
 from .faults import _H5_ERRORS, _damaged, _repair_fix
 from .hdf5 import open_swmr_read
-from .layout import FORMAT, _LIBVER, _attr_str, _check_schema
+from .layout import _LIBVER, FORMAT, _attr_str, _check_schema
 from .lock import _WriterLock
 
 
@@ -104,7 +104,8 @@ def _hdf5_end_of_allocation(path: Path) -> int | None:
     return offset + base + eof if base == 0 else base + eof
 
 
-_LOST_WRITE = 1 << 16  # bytes: at most what one failed append (its chunks and metadata, measured 1.9 KB) leaves unwritten
+# bytes: at most what one failed append (its chunks and metadata, measured 1.9 KB) leaves unwritten
+_LOST_WRITE = 1 << 16
 
 
 def _superblock_flags(path: Path) -> int | None:

@@ -16,9 +16,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, cast
 
 import h5py
 import numpy as np
@@ -26,7 +27,6 @@ import numpy as np
 from .. import __version__
 from ..errors import StoreError
 from ..rollout import BODIES, FIELD_KINDS, STATUSES, Rollout
-
 
 #: Version of the layout described in docs/store-format.md.
 SCHEMA_VERSION = 1
@@ -123,7 +123,10 @@ def columns_of(record: type = Rollout) -> tuple[Column, ...]:
     tables and locators, and the append's context.  The only list of the store's columns."""
     out: list[Column] = []
     for f in dataclasses.fields(record):
-        kind, units, doc, added = (f.metadata.get(k) for k in ("kind", "units", "doc", "added"))
+        kind, added = f.metadata.get("kind"), f.metadata.get("added")
+        # a field of a kind the store keeps is made by rollout._field, which gives it units and a doc
+        units: str = f.metadata.get("units", "")
+        doc: str = f.metadata.get("doc", "")
         if kind in _NUMBER_TAILS:
             out.append(Column(f.name, "rollout", "f8", _NUMBER_TAILS[kind], units, doc, added=bool(added)))
         elif kind == "flag":
@@ -233,7 +236,8 @@ def text_attr(text: str) -> np.bytes_:
     the attribute's message, under the object header's checksum.  Every reader reads it as text.
     """
     data = text.encode("utf-8")
-    return np.array(data, dtype=h5py.string_dtype("utf-8", max(1, len(data))))[()]
+    # [()] of a 0-d array is its scalar, which numpy's stubs type as an array
+    return cast(np.bytes_, np.array(data, dtype=h5py.string_dtype("utf-8", max(1, len(data))))[()])
 
 
 def _attr_str(value: Any) -> str:

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 import h5py
 import numpy as np
@@ -23,17 +24,17 @@ from ..rollout import N_PARAMS, Bounce, Rollout
 from .faults import _H5_ERRORS, _Corrupt, _damaged
 from .files import _check_store, _existing_file, _open_for_read, _opens_plainly, _require_complete, _require_hdf5
 from .layout import (
-    ARRAY_COLUMNS,
-    BOOKKEEPING,
-    COLUMNS,
-    FIELD_COLUMNS,
-    ROLLOUT_COLUMNS,
     _CLOSED,
     _CLOSED_NORMALLY,
     _ENDED_BY_ERROR,
     _ERROR,
     _N_COMPLETE,
     _P,
+    ARRAY_COLUMNS,
+    BOOKKEEPING,
+    COLUMNS,
+    FIELD_COLUMNS,
+    ROLLOUT_COLUMNS,
     Column,
     _run_id,
     _run_index,
@@ -410,7 +411,7 @@ class StoreReader:
             self._file.close()
             self._file = None
 
-    def __enter__(self) -> "StoreReader":
+    def __enter__(self) -> StoreReader:
         return self
 
     def __exit__(

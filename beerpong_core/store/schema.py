@@ -23,15 +23,15 @@ import numpy as np
 from ..errors import StoreError
 from ..rollout import STATUSES
 from .layout import (
-    BOOKKEEPING,
-    COLUMNS,
-    ROLLOUT_COLUMNS,
     _ERROR,
     _ERROR_BYTES,
     _FILTERS,
     _JSON_ATTRS,
     _N_COMPLETE,
     _P,
+    BOOKKEEPING,
+    COLUMNS,
+    ROLLOUT_COLUMNS,
     Column,
     _attr_str,
     _check_schema,

@@ -15,9 +15,10 @@ import math
 import operator
 import os
 import socket
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import h5py
 import numpy as np
@@ -39,11 +40,6 @@ from .files import (
     _require_room,
 )
 from .layout import (
-    BOOKKEEPING,
-    COLUMNS,
-    FORMAT,
-    ROLLOUT_COLUMNS,
-    SCHEMA_VERSION,
     _BODY_CODE,
     _CHUNK_ROWS,
     _CLOSED,
@@ -55,6 +51,11 @@ from .layout import (
     _N_COMPLETE,
     _P,
     _TABLE_ROWS,
+    BOOKKEEPING,
+    COLUMNS,
+    FORMAT,
+    ROLLOUT_COLUMNS,
+    SCHEMA_VERSION,
     _attr_str,
     _run_id,
     _run_index,
@@ -65,7 +66,6 @@ from .layout import (
 )
 from .lock import _WriterLock
 from .recovery import repair
-
 
 _CODE = {c.name: {name: code for code, name in enumerate(c.codes)} for c in ROLLOUT_COLUMNS if c.codes is not None}
 
@@ -130,7 +130,7 @@ class RunWriter:
             return
         # Encode everything before the first write, so a bad rollout writes nothing.
         rows = dict(self._rows)
-        encoded = [self._encode(r, rows, operator.index(iteration), k) for r, k in zip(rollouts, samples)]
+        encoded = [self._encode(r, rows, operator.index(iteration), k) for r, k in zip(rollouts, samples, strict=True)]
         if self._failed is not None:
             raise self._failed
         i0, n = self._rows["rollout"], len(rollouts)
@@ -262,7 +262,7 @@ class RunWriter:
         self._file = None
         self._lock.release()
 
-    def __enter__(self) -> "RunWriter":
+    def __enter__(self) -> RunWriter:
         return self
 
     def __exit__(
@@ -273,7 +273,7 @@ class RunWriter:
             return
         try:
             self.close(error=f"{type(exc).__name__}: {exc}".strip())  # releases the lock whatever happens
-        except Exception:  # the file itself failed (a full disk): the error being raised is the one to see
+        except Exception:  # noqa: BLE001 - the file failed (a full disk): the error being raised is the one to see
             pass
 
     def __repr__(self) -> str:
@@ -367,7 +367,7 @@ class RolloutStore:
             "simulator": _validate_name(simulator, "simulator"),
             "simulator_config": _to_json(simulator_config, "simulator_config"),
             "simulator_config_hash": config_hash(simulator_config),
-            "start_time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds"),
+            "start_time": datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds"),
             "host": socket.gethostname(),
             "writer_pid": os.getpid(),
             "n_params": int(n_params),

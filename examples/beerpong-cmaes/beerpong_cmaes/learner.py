@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -99,7 +99,7 @@ class CmaesLearner(BaseLearner):
         if np.any(self.high_ <= self.low_):
             raise ConfigError("cmaes: every parameter needs a range (high > low) to scale its step size",
                               "give parameter bounds with low < high")
-        self.es_ = None  # the cma.CMAEvolutionStrategy, created at the first ask
+        self.es_: Any = None  # the cma.CMAEvolutionStrategy, created at the first ask
         self.generation_: np.ndarray | None = None  # (popsize, n_params): the generation being evaluated
         self.fvalues_: list[float] = []  # -reward of its candidates told so far, in order
         self.n_restarts_ = 0

@@ -86,7 +86,7 @@ class FitCache:
         self.seen: dict[str, list[float]] = {}  # key -> optimum of every fit looked up or stored here
 
     @classmethod
-    def default(cls) -> "FitCache":
+    def default(cls) -> FitCache:
         return cls(default_cache_dir())
 
     # ----------------------------------------------------------------- keys
@@ -134,6 +134,7 @@ class FitCache:
             pass  # a cache that cannot be written is no cache: the fit's result stands
 
     def _prune(self) -> None:
+        assert self.directory is not None  # called after a write into it
         entries = list(self.directory.glob("*.json"))
         if len(entries) <= MAX_ENTRIES:
             return

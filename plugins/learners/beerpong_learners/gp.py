@@ -457,7 +457,10 @@ class GaussianProcess:
         self._check_fitted()
         params = self.log_params_ if log_params is None else np.asarray(log_params, float)
         lml, grad = self._lml(params, eval_gradient)
-        return (lml, grad) if eval_gradient else lml
+        if not eval_gradient:
+            return lml
+        assert grad is not None  # _lml computes it when asked to
+        return lml, grad
 
     def _lml(
         self, log_params: NDArray[np.float64], eval_gradient: bool
@@ -501,6 +504,7 @@ class GaussianProcess:
             full = start.copy()
             full[free] = theta
             lml, grad = self._lml(full, eval_gradient=True)
+            assert grad is not None  # asked for
             prior, prior_grad = self._log_prior(full)
             return -(lml + prior), -(grad + prior_grad)[free]
 

@@ -9,10 +9,14 @@ from __future__ import annotations
 
 import json
 import math
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from beerpong_core.errors import ConfigError
+
+if TYPE_CHECKING:
+    from beerpong_core.rollout import Rollout
 
 
 def _load_data(paths, allow_mixed: bool, target: str = "rim"):
@@ -31,15 +35,18 @@ def _load_data(paths, allow_mixed: bool, target: str = "rim"):
                 metadata = metadata or dict(run.metadata)
                 rollouts.extend(store.rollouts(run=run.run_id))
     if len(hashes) > 1 and not allow_mixed:
-        raise ConfigError(f"the files mix rollouts of {len(hashes)} simulator configurations ({', '.join(sorted(map(str, hashes)))})",
+        raise ConfigError(f"the files mix rollouts of {len(hashes)} simulator configurations "
+                          f"({', '.join(sorted(map(str, hashes)))})",
                           "fit on data of one configuration, or pass --allow-mixed-sim")
     task = _task_of_run(metadata) if metadata else None
     # the data OSP's forward model is fitted on, with OSP's default settings and the scene's rim (docs/learners.md)
     rule = OneStepPilco(target=target, rim_height=None if task is None else task.rim_height).forward_target
     left_out: dict[str, int] = {}
-    usable, model = [], []
+    usable: list[Rollout] = []
+    model: list[Rollout] = []
     for r in rollouts:
         # invalid_parameters records keep the non-finite values they were given: they carry no information
+        reason: str | None
         if not np.all(np.isfinite(r.parameters)):
             reason = "parameters not finite"
         else:
@@ -54,8 +61,9 @@ def _load_data(paths, allow_mixed: bool, target: str = "rim"):
                           "first contact on the table)", "a GP needs at least 3 such rollouts")
     X = np.array([r.parameters for r in model])  # (n, P)
     y = np.array([rule.value(r) for r in model])  # (n,)
-    names = list(task.parameter_names) if task is not None and task.parameter_names else \
-        [f"theta_{i}" for i in range(X.shape[1])]
+    # the simulator's names when they are the rollouts' (a store may hold fewer or more parameters than they name)
+    given = list(task.parameter_names or ()) if task is not None else []
+    names = given if given and len(given) == X.shape[1] else [f"theta_{i}" for i in range(X.shape[1])]
     return ModelData(X, y, usable, left_out, target, rule.rim_height, names, len(rollouts))
 
 
@@ -101,9 +109,10 @@ def heldout_metrics(gp, X, y) -> dict:
     m0, v0 = float(np.mean(y_train)), float(np.var(y_train)) + 1e-12
     nlpd0 = 0.5 * np.log(2 * np.pi * v0) + 0.5 * (y - m0) ** 2 / v0
     z = np.abs(err) / std
-    out = {"n": int(len(y)), "rmse": float(np.sqrt(np.mean(err**2))),
-           "rmse_baseline": float(np.sqrt(np.mean((y - m0) ** 2))), "msll": float(np.mean(nlpd - nlpd0)),
-           "within_1std": float(np.mean(z <= 1.0)), "within_2std": float(np.mean(z <= 2.0))}
+    out: dict[str, Any] = {"n": int(len(y)), "rmse": float(np.sqrt(np.mean(err**2))),
+                           "rmse_baseline": float(np.sqrt(np.mean((y - m0) ** 2))),
+                           "msll": float(np.mean(nlpd - nlpd0)),
+                           "within_1std": float(np.mean(z <= 1.0)), "within_2std": float(np.mean(z <= 2.0))}
     out["verdict"] = _verdict(out)
     return out
 
@@ -210,8 +219,8 @@ def gp_fit(files, out, holdout, target, seed, restarts, allow_mixed_sim, as_json
     gp = GaussianProcess(n_restarts=restarts, random_state=seed, noise_floor=1e-6)
     gp.fit(X[train], y[train])
     report = {"target": data.target, "target_description": data.target_text, "rollouts": data.n_total,
-              "n_usable": len(data.usable), "n_model": int(len(y)), "left_out": data.left_out, "n_train": int(len(train)),
-              "y_std": float(np.std(y)), **_hyperparameters(gp, data.names)}
+              "n_usable": len(data.usable), "n_model": int(len(y)), "left_out": data.left_out,
+              "n_train": int(len(train)), "y_std": float(np.std(y)), **_hyperparameters(gp, data.names)}
     if n_test:
         report["heldout"] = heldout_metrics(gp, X[test], y[test])
     if out is not None:
@@ -241,7 +250,7 @@ def _print_report(report: dict) -> None:
                   if left else ""))
     click.echo(f"fitted on {report['n_train']} rollouts: signal std {math.sqrt(report['signal_variance']):.3f} m, "
                f"noise std {report['noise_std']:.4f} m (the target's own std: {report['y_std']:.3f} m)")
-    pairs = sorted(zip(report["parameter_names"], report["length_scales"]), key=lambda p: p[1])
+    pairs = sorted(zip(report["parameter_names"], report["length_scales"], strict=True), key=lambda p: p[1])
     click.echo("length-scales (shortest first: the parameters the target depends on most):")
     for name, value in pairs:
         click.echo(f"  {name:<28} {value:.3g}")
@@ -260,7 +269,8 @@ def _print_report(report: dict) -> None:
 
 @gp_group.command("plot")
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("-o", "--out", type=click.Path(dir_okay=False), default="gp.png", show_default=True, help="PNG file to write.")
+@click.option("-o", "--out", type=click.Path(dir_okay=False), default="gp.png", show_default=True,
+              help="PNG file to write.")
 @click.option("--holdout", type=click.FloatRange(0.05, 0.9), default=0.2, show_default=True,
               help="Fraction of a store's rollouts held out and plotted (a model file: leave-one-out instead).")
 @click.option("--target", type=click.Choice(["rim", "d2"]), default="rim", show_default=True,
@@ -269,9 +279,7 @@ def _print_report(report: dict) -> None:
               help="Seeds the holdout split and the restarts.")
 @click.option("--allow-mixed-sim", is_flag=True, help="Accept files recorded with different simulator configurations.")
 def gp_plot(files, out, holdout, target, seed, allow_mixed_sim) -> None:
-    """
-    if not math.isfinite(holdout):
-        raise ConfigError(f"--holdout {holdout}: not a fraction", "give a fraction in [0.05, 0.9], e.g. --holdout 0.2")Plot predicted against observed targets (2-std bars): held-out rollouts of stores, or a saved model's
+    """Plot predicted against observed targets (2-std bars): held-out rollouts of stores, or a saved model's
     leave-one-out predictions.
 
     \b
@@ -290,11 +298,14 @@ def gp_plot(files, out, holdout, target, seed, allow_mixed_sim) -> None:
         raise ConfigError("bp gp plot needs matplotlib", "pip install matplotlib") from None
     from .gp import GaussianProcess
 
+    if not math.isfinite(holdout):
+        raise ConfigError(f"--holdout {holdout}: not a fraction",
+                          "give a fraction in [0.05, 0.9], e.g. --holdout 0.2")
     _refuse_overwriting(out, "png")
     model = _model_file_or_none(files)
     if model is not None:
         gp, what = model
-        observed, mu, var = (*_leave_one_out(gp),)
+        observed, mu, var = _leave_one_out(gp)
         rmse = float(np.sqrt(np.mean((observed - mu) ** 2)))
         title = f"{what} model: leave-one-out RMSE {rmse:.3f} m on its {len(observed)} points"
     else:
@@ -340,7 +351,8 @@ def _model_file_or_none(files):
     try:
         gp, _, info = load_model_file(files[0])
     except (OSError, KeyError, ValueError, TypeError) as exc:
-        raise ConfigError(f"{files[0]!r} is a damaged GP model file: {exc}", "write it again with bp gp fit --out") from None
+        raise ConfigError(f"{files[0]!r} is a damaged GP model file: {exc}",
+                          "write it again with bp gp fit --out") from None
     if gp.X_ is None:
         raise ConfigError(f"{files[0]!r} holds an unfitted model", "write it again with bp gp fit --out")
     return gp, info.get("target") or "d2"

@@ -7,7 +7,7 @@ rollout) plus, from version 2, a group ``/osp``:
 
 | item | kind | content |
 | --- | --- | --- |
-| `rollouts_json` | u1 (b,), gzip | the rollouts the model was fitted from (``Rollout.to_dict`` each, a JSON list, no trajectories) |
+| `rollouts_json` | u1 (b,), gzip | the rollouts it was fitted on (``Rollout.to_dict`` each, JSON, no trajectories) |
 | `target` | attr, str | what ``y`` is: ``rim`` (where the ball comes down through the rim plane) or ``d2`` |
 | `rim_height` | attr, float | the rim plane's height above the cup position used for ``y`` (m) |
 | `report` | attr, str | the JSON report of ``bp gp fit`` (held-out metrics, rollouts left out and why) |
@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import gzip
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

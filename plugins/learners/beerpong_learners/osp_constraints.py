@@ -35,8 +35,9 @@ points' targets (:meth:`Constraint.record`), fits it with the round's
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, ClassVar, Protocol, Sequence, runtime_checkable
+from typing import ClassVar, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -71,7 +72,7 @@ class Aim:
 class Constraint(Protocol):
     """A condition on the throw, modelled from the learner's points (see the module docstring)."""
 
-    name: str
+    name: ClassVar[str]
     y_: np.ndarray  # (n,) its target at each of the learner's points, NaN: not a data point
 
     def target(self, rollout: Rollout) -> float:
@@ -149,6 +150,7 @@ class _IntervalConstraint:
 
     def log_prob_many(self, X: np.ndarray, aim: Aim) -> np.ndarray:
         low, high = self.interval(aim)
+        assert self.gp_ is not None  # asked only when it applies: fitted
         m, v = self.gp_.predict(X)
         return log_interval(m, np.sqrt(v + self.noise_var_), low, high)
 
@@ -230,7 +232,8 @@ def log_factor(constraints: Sequence[Constraint], aim: Aim) -> LogFactor | None:
 
     def combined(theta: np.ndarray) -> tuple[float, np.ndarray]:
         parts = [c.log_prob(theta, aim) for c in active]
-        return sum(p[0] for p in parts), sum(p[1] for p in parts)
+        # (sum starts from the int 0, which numpy's and the builtins' stubs do not see away)
+        return cast(float, sum(p[0] for p in parts)), cast(np.ndarray, sum(p[1] for p in parts))
 
     return combined
 

@@ -25,7 +25,8 @@ with no slope.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from scipy.special import log_ndtr
@@ -96,6 +97,7 @@ def interval_log_prob(gp: Any, theta: np.ndarray, noise_var: float,
 
     # d log P / dz at each end is +-phi(z) / P
     if z_lo is None:
+        assert z_hi is not None  # (no bound at all returned above)
         return log_p, math.exp(_log_phi(z_hi) - log_p) * dz(z_hi)
     if z_hi is None:
         return log_p, -math.exp(_log_phi(z_lo) - log_p) * dz(z_lo)

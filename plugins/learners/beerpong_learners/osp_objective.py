@@ -41,8 +41,9 @@ perturbation ``N(0, 0.035 I)`` in parameter space.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -271,7 +272,7 @@ def plan(
     max_iter: int = 100,
     ftol: float = 1e-9,
     log_scale: bool = False,
-    log_factor: "Callable[[NDArray[np.float64]], tuple[float, NDArray[np.float64]]] | None" = None,
+    log_factor: Callable[[NDArray[np.float64]], tuple[float, NDArray[np.float64]]] | None = None,
     max_var: float | None = None,
 ) -> PlanResult:
     """Maximise ``J(theta) = F + kappa^2 V[r]`` from several starts.
@@ -372,7 +373,7 @@ class _LastPointCache:
         self._model = model
         self.X_ = model.X_
         self._key: bytes | None = None
-        self._value = None
+        self._value: tuple[float, float, np.ndarray, np.ndarray] | None = None
 
     def predict_with_grad(self, x):
         key = np.asarray(x, dtype=float).tobytes()

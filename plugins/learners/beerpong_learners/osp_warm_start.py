@@ -12,7 +12,8 @@ deterministic.
 
 from __future__ import annotations
 
-from typing import Sequence, TypeVar
+from collections.abc import Sequence
+from typing import TypeVar
 
 import numpy as np
 from scipy.spatial import cKDTree

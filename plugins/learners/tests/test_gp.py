@@ -101,7 +101,9 @@ def test_predict_with_grad_matches_predict_and_differences(fitted_gp: GaussianPr
 def gaussian_expectation(fun: Callable[[float], float], mu: float, var: float) -> float:
     """E[fun(x)] for x ~ N(mu, var) by quadrature."""
     sd = np.sqrt(var)
-    density = lambda x: np.exp(-0.5 * (x - mu) ** 2 / var) / np.sqrt(2.0 * np.pi * var)
+    def density(x: float) -> float:
+        return np.exp(-0.5 * (x - mu) ** 2 / var) / np.sqrt(2.0 * np.pi * var)
+
     value, _ = quad(lambda x: fun(x) * density(x), mu - 12 * sd, mu + 12 * sd,
                     epsabs=1e-13, epsrel=1e-11, limit=200)
     return value
@@ -111,7 +113,9 @@ def gaussian_expectation(fun: Callable[[float], float], mu: float, var: float) -
     (2.5, 0.04, 2.7, 0.01), (3.0, 1e-4, 3.0, 0.02), (1.0, 2.0, 3.2, 0.5), (2.0, 0.3, 2.1, 0.05),
 ])
 def test_reward_moments_match_quadrature(mu: float, var: float, target: float, b: float) -> None:
-    reward = lambda d2: np.exp(-((d2 - target) ** 2) / (2.0 * b))
+    def reward(d2: float) -> float:
+        return np.exp(-((d2 - target) ** 2) / (2.0 * b))
+
     first = gaussian_expectation(reward, mu, var)
     second = gaussian_expectation(lambda d2: reward(d2) ** 2, mu, var)
     np.testing.assert_allclose(expected_reward(mu, var, target, b), first, rtol=1e-9, atol=1e-15)
@@ -174,7 +178,7 @@ def test_objective_and_grad_matches_central_differences(fitted_gp: GaussianProce
         for theta in gp.X_[:3] + 0.2:
             _, grad = objective_and_grad(gp, theta, target, 0.05, kappa, log_scale)
             numeric = central_difference(
-                lambda z: objective_and_grad(gp, z, target, 0.05, kappa, log_scale)[0], theta)
+                lambda z, k=kappa, log=log_scale: objective_and_grad(gp, z, target, 0.05, k, log)[0], theta)
             assert_gradient_close(grad, numeric, rtol=1e-6)
 
 
@@ -412,7 +416,7 @@ def test_save_load_round_trip(tmp_path, fitted_gp: GaussianProcess) -> None:
     assert loaded.get_params() == fitted_gp.get_params()
     Xq = fitted_gp.X_ + 0.1
     np.testing.assert_array_equal(loaded.log_params_, fitted_gp.log_params_)
-    for a, b in zip(loaded.predict(Xq), fitted_gp.predict(Xq)):
+    for a, b in zip(loaded.predict(Xq), fitted_gp.predict(Xq), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
 
     state = fitted_gp.to_dict()

@@ -19,19 +19,20 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from beerpong_core.testing import assert_user_error, last_json
 from beerpong_core.cli import cli
 from beerpong_core.rollout import Rollout
 from beerpong_core.store import RolloutStore, open_store
+from beerpong_core.testing import assert_user_error, last_json
 
-pytestmark = pytest.mark.drake
 pytest.importorskip("pydrake")
 pytest.importorskip("beerpong_sim_drake")
 pytest.importorskip("beerpong_learners")
 
-from beerpong_learners.gp import GaussianProcess  # noqa: E402
-from beerpong_learners.osp import OneStepPilco  # noqa: E402
-from beerpong_learners.osp_targets import in_forward_model, model_target  # noqa: E402
+from beerpong_learners.gp import GaussianProcess
+from beerpong_learners.osp import OneStepPilco
+from beerpong_learners.osp_targets import in_forward_model, model_target
+
+pytestmark = pytest.mark.drake
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -266,6 +267,37 @@ def test_gp_fit_refuses_mixed_simulator_configurations(power_store, tmp_path):
     assert report["n_train"] == 18  # 23 rollouts, 5 held out
 
 
+def test_gp_fit_names_the_parameters_a_store_holds(power_store, tmp_path):
+    """A store whose rollouts hold fewer parameters than its simulator names: the report gave the simulator's 15
+    names for 3 length-scales (the printout paired the first 3 with them); they are theta_i, as in bp store export."""
+    from beerpong_sim_drake.simulator import DrakeWamSimulator
+
+    with open_store(power_store) as store:
+        rollouts = store.rollouts()
+    path = tmp_path / "three.h5"
+    with RolloutStore.create_run(path, learner="power", learner_params={}, scenario="static",
+                                 scenario_config={"cup": 2.8}, simulator="drake",
+                                 simulator_config=dict(DrakeWamSimulator().config()), seed=0, n_params=3) as run:
+        for j, r in enumerate(rollouts):
+            run.append(r.replace(parameters=r.parameters[:3]), iteration=0, sample=j)
+    report = last_json(bp("gp", "fit", path, "--json"))
+    assert report["parameter_names"] == ["theta_0", "theta_1", "theta_2"] and len(report["length_scales"]) == 3
+    result = bp("gp", "fit", path)
+    assert result.exit_code == 0, result.output
+    assert "theta_0" in result.output
+    assert len(last_json(bp("gp", "fit", power_store, "--json"))["parameter_names"]) == 15  # the simulator's names
+
+
+def test_gp_plot_refuses_a_holdout_that_is_not_a_number(power_store, tmp_path):
+    """The check had slipped into gp plot's docstring: --holdout nan passed click's range and ended in a
+    traceback, and bp gp plot --help showed the code."""
+    assert_user_error(bp("gp", "plot", power_store, "--holdout", "nan", "--out", tmp_path / "p.png"),
+                      "--holdout nan: not a fraction")
+    assert not (tmp_path / "p.png").exists()
+    help_text = bp("gp", "plot", "--help").output
+    assert "Plot predicted against observed targets" in help_text and "isfinite" not in help_text
+
+
 def test_gp_fit_skips_rollouts_with_invalid_parameters(power_store, tmp_path):
     with open_store(power_store) as store:
         good = store.rollouts()[:6]
@@ -378,7 +410,8 @@ def _crafted_model(fitted_path: Path, path: Path, kind: str) -> Path:
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["gzip-bomb", "huge-X", "nested-json", "rollouts-not-a-list"])
 def test_a_hostile_model_file_is_one_line_within_seconds_and_bounded_memory(fitted, tmp_path, kind, subprocess_env):
-    """A 3 MB gzip bomb kept bp learn --model busy for more than 60 s; a huge X and deeply nested JSON were tracebacks."""
+    """A 3 MB gzip bomb kept bp learn --model busy for more than 60 s; a huge X and deeply nested JSON were
+    tracebacks."""
     import resource
     import time
 

@@ -94,7 +94,8 @@ class SmoothD2Simulator:
         err = d2 - cup[1]
         z = self.table_z + 0.02
         hit = abs(err) < self.tolerance
-        bounces = (Bounce(0.40, [0.0, 0.5 * d2, z], "table"), Bounce(0.70, [0.0, d2, z], "cup_bottom" if hit else "table"))
+        bounces = (Bounce(0.40, [0.0, 0.5 * d2, z], "table"),
+                   Bounce(0.70, [0.0, d2, z], "cup_bottom" if hit else "table"))
         traj = np.array([[0.05, 0.0, 0.0, 1.0], [0.70, 0.0, d2, z]], dtype=np.float32) if record_trajectory else None
         return Rollout(parameters=p, cup_position=cup, reward=math.exp(-err**2 / (2 * self.b)), status="ok",
                        success=hit, delta=err**2, dist2_bottom=err**2, dist2_mid=err**2, dist2_top=err**2,
@@ -239,8 +240,8 @@ def test_power_update_on_a_worked_example():
     assert out is not theta
 
 
-@pytest.mark.parametrize("R, expected", [(0.0, 1 / 40), (-1.0, 1 / 40), (0.6, 0.01), (0.9, 0.0025), (0.95, 0.002), (0.99, 0.002),
-                                         (1.0, 0.002), (2.0, 0.002)])
+@pytest.mark.parametrize("R, expected", [(0.0, 1 / 40), (-1.0, 1 / 40), (0.6, 0.01), (0.9, 0.0025), (0.95, 0.002),
+                                         (0.99, 0.002), (1.0, 0.002), (2.0, 0.002)])
 def test_power_exploration_with_the_papers_scale_is_one_minus_reward_over_forty_with_a_floor(R, expected):
     power = PowerLearner(std_scale=1 / 40, min_std=0.002)
     power.setup(P, WIDE, np.zeros(P), seed=0)
@@ -392,7 +393,8 @@ def test_second_bounce_time_and_the_d2_model_data_cases():
     assert second_bounce_time(lob) == pytest.approx(0.4 + t_down, abs=1e-9)
     assert in_forward_model(lob) and not in_forward_model(lob, late_bounce="zero")
     # into the cup second: the time the flight comes down to the table's plane (the cup bottom is about there)
-    in_cup = full.replace(bounces=(b1, Bounce(b2.time - 0.05, _flight(b1.position, (3.0, 2.0), t_down - 0.05), "cup_wall")))
+    in_cup = full.replace(bounces=(b1, Bounce(b2.time - 0.05, _flight(b1.position, (3.0, 2.0), t_down - 0.05),
+                                              "cup_wall")))
     assert second_bounce_time(in_cup) == pytest.approx(b2.time, abs=1e-9)
     # first contact not the table: no second-bounce time, and not a d2 data point (except with d2_data="all")
     for first in (Bounce(0.5, [0, 2.8, 0.82], "cup_bottom"), Bounce(0.5, [0, 0.7, 0.02], "floor")):
@@ -531,7 +533,7 @@ def test_interval_log_prob_matches_quadrature_and_finite_differences(low, high):
         # independent reference: quadrature of the density, scaled by its value at the interval's end nearest mu
         lo, hi = (-np.inf if low is None else low), (np.inf if high is None else high)
         near = float(np.clip(mu[0], lo, hi))
-        mass, _ = quad(lambda y: math.exp(norm.logpdf(y, mu[0], sd) - norm.logpdf(near, mu[0], sd)), lo, hi,
+        mass, _ = quad(lambda y, m=mu[0], s=sd, c=near: math.exp(norm.logpdf(y, m, s) - norm.logpdf(c, m, s)), lo, hi,
                        points=None if not (np.isfinite(lo) and np.isfinite(hi)) else [near], epsabs=0, epsrel=1e-11)
         assert value == pytest.approx(math.log(mass) + norm.logpdf(near, mu[0], sd), rel=1e-7, abs=1e-8)
         eps = 1e-6
@@ -553,7 +555,6 @@ def _lobbing_line_rollouts(sim, rng, n):
 
 def test_osp_score_points_is_the_planners_objective_without_a_start():
     from beerpong_core.testing import LineSimulator
-
     from beerpong_learners.osp_objective import objective_and_grad
 
     sim = LineSimulator()
@@ -636,7 +637,7 @@ def test_osp_plans_each_start_inside_the_branch_of_its_seed(monkeypatch):
     rows = [int(np.flatnonzero((learner.X_ == start).all(axis=1))[0]) for start, _, _ in calls]
     assert rows == best.tolist()
     theta = np.full(P, 0.1)
-    for row, (_, model, factor) in zip(rows, calls):
+    for row, (_, model, factor) in zip(rows, calls, strict=True):
         assert model is learner.model_.branch_gps_[row]  # its seed's branch model
         expected = log_factor(learner.constraints_, Aim(2.8, float(learner.release_[row])))
         assert factor(theta)[0] == expected(theta)[0]

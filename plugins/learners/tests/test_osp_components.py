@@ -21,17 +21,36 @@ from beerpong_core.rollout import BODIES, Bounce, Rollout
 from beerpong_core.testing import LineSimulator
 from beerpong_learners.gp import GaussianProcess
 from beerpong_learners.osp import OneStepPilco
-from beerpong_learners.osp_constraints import (RELEASE_NOISE_STD, T2_NOISE_STD, Aim, Constraint, Deadline,
-                                               FirstBounce, ReleaseBranch, log_factor, log_prob_many)
+from beerpong_learners.osp_constraints import (
+    RELEASE_NOISE_STD,
+    T2_NOISE_STD,
+    Aim,
+    Constraint,
+    Deadline,
+    FirstBounce,
+    ReleaseBranch,
+    log_factor,
+    log_prob_many,
+)
 from beerpong_learners.osp_design import InitialDesign
 from beerpong_learners.osp_forward_model import BRANCH_MIN_POINTS, ForwardModel, GPForwardModel, Points
 from beerpong_learners.osp_gp_fits import GPFits
 from beerpong_learners.osp_interval import UNDERFLOW, interval_log_prob, log_interval
 from beerpong_learners.osp_objective import objective_and_grad
-from beerpong_learners.osp_targets import (GRAVITY, ForwardTarget, first_contact, flight_after_first_bounce,
-                                           forward_model_left_out, in_forward_model, model_target, release_time,
-                                           release_time_left_out, rim_crossing, second_bounce_time,
-                                           second_bounce_time_left_out)
+from beerpong_learners.osp_targets import (
+    GRAVITY,
+    ForwardTarget,
+    first_contact,
+    flight_after_first_bounce,
+    forward_model_left_out,
+    in_forward_model,
+    model_target,
+    release_time,
+    release_time_left_out,
+    rim_crossing,
+    second_bounce_time,
+    second_bounce_time_left_out,
+)
 from beerpong_learners.osp_warm_start import warm_start_subset
 
 P = 15

@@ -45,12 +45,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, ProximityProperties
 from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, ProximityProperties
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, ContactModel
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator as DrakeSimulator
+from pydrake.systems.analysis import ResetIntegratorFromFlags
+from pydrake.systems.analysis import Simulator as DrakeSimulator
 from pydrake.systems.framework import DiagramBuilder
 
 from beerpong_core.reward import CupGeometry, success_possible
@@ -105,7 +106,8 @@ class BallPhase:
         # slider, must not touch the table or the floor either)
         scene_graph.collision_filter_manager().Apply(
             CollisionFilterDeclaration().ExcludeWithin(GeometrySet([*self._geometry_body, self._ball_geometry])))
-        drag = 0.5 * config.air_density * config.drag_coefficient * math.pi * config.ball_radius**2 if config.air_drag else 0.0
+        drag = (0.5 * config.air_density * config.drag_coefficient * math.pi * config.ball_radius**2
+                if config.air_drag else 0.0)
         self.contact = builder.AddSystem(BallContactForce(plant, self.ball, self._materials, config.ball_radius,
                                                           config.stiction_tolerance, drag))
         builder.Connect(plant.get_state_output_port(), self.contact.state_input())
@@ -245,7 +247,8 @@ class BallPhase:
 
     # ------------------------------------------------------------- impacts
     def _next_plane_hit(self, t: float, p: np.ndarray, v: np.ndarray, t_max: float) -> tuple[float, str | None]:
-        """``(time, "table" or "floor")`` of the flight's first landing on the table's face or the floor before ``t_max``.
+        """``(time, "table" or "floor")`` of the flight's first landing on the table's face or the floor before
+        ``t_max``.
 
         The table's face counts where the whole ball is over it (its edges
         are a zone, integrated by Drake); the landing is the descending root

@@ -87,7 +87,8 @@ class DrakeSimConfig:
 
     # --- scene: table, cup, floor (wam-facts: fancy_gym's beerpong table and 16 oz cups)
     table_top: float = 0.80  # m, height of the table surface
-    table_center_y: float = 2.5  # m, table spans y in [1.0, 4.0] (see docs/scene.md: 2.8 left the 2.0 m cup unreachable)
+    # m, the table spans y in [1.0, 4.0] (see docs/scene.md: 2.8 left the 2.0 m cup unreachable)
+    table_center_y: float = 2.5
     table_size: tuple[float, float] = (3.0, 3.0)  # m, x by y
     table_thickness: float = 0.05  # m
     # the cup's inner shape: beerpong_core.reward.CupGeometry's (one source for the scene and the reward)
@@ -157,7 +158,7 @@ class DrakeSimConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "DrakeSimConfig":
+    def from_dict(cls, d: dict[str, Any]) -> DrakeSimConfig:
         kwargs = dict(d)
         for name in ("table", "cup", "floor", "liquid"):
             if isinstance(kwargs.get(name), dict):

@@ -64,7 +64,8 @@ def damping_ratio_for(restitution: float) -> float:
 
 
 def damping_for(restitution: float, stiffness: float, mass: float) -> float:
-    """The dashpot constant ``c`` (N s/m) that gives a ball of ``mass`` the restitution on a surface of ``stiffness``."""
+    """The dashpot constant ``c`` (N s/m) that gives a ball of ``mass`` the restitution on a surface of
+    ``stiffness``."""
     if not (stiffness > 0.0 and mass > 0.0):
         raise ValueError(f"stiffness and mass must be positive, got {stiffness}, {mass}")
     return 2.0 * damping_ratio_for(restitution) * math.sqrt(stiffness * mass)

@@ -43,7 +43,7 @@ def record_html(config: DrakeSimConfig, rollout: Rollout, motion, *, fps: float 
         raise ValueError(f"fps must be a positive number, got {fps!r}")
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
-    held = {JOINT_NAMES[j]: angle for j, angle in zip(HELD, config.held_joints)}
+    held = {JOINT_NAMES[j]: angle for j, angle in zip(HELD, config.held_joints, strict=True)}
     Parser(plant).AddModelsFromString(
         wam_urdf(config.holder_offset, config.holder_mass + config.ball_mass, config.ball_radius, held), "urdf")
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base"), mount_pose(config))

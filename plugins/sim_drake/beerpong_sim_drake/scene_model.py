@@ -10,8 +10,9 @@ scene here, so a replay shows exactly the surfaces the ball bounced on.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from pydrake.geometry import Box, Cylinder, ProximityProperties, Sphere

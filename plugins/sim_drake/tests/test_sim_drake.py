@@ -17,13 +17,13 @@ import pytest
 
 pytest.importorskip("pydrake")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from beerpong_core.comparison import assert_same  # noqa: E402
-from beerpong_core.errors import ConfigError  # noqa: E402
-from beerpong_core.protocols import Simulator  # noqa: E402
-from beerpong_core.reward import paper_reward  # noqa: E402
-from beerpong_core.rollout import N_PARAMS, Rollout  # noqa: E402
+from beerpong_core.comparison import assert_same
+from beerpong_core.errors import ConfigError
+from beerpong_core.protocols import Simulator
+from beerpong_core.reward import paper_reward
+from beerpong_core.rollout import N_PARAMS, Rollout
 
 REPO = Path(__file__).resolve().parents[3]
 KNOWN_GOOD = Path(os.environ.get("BEERPONG_KNOWN_GOOD", REPO / "datasets" / "known_good.json"))
@@ -246,7 +246,8 @@ def test_arm_at_rest_never_releases(drake_sim):
 
 # ------------------------------------------------------------------ contact
 def rebound_restitution(ball, contact_z: float, v_in: float) -> float:
-    """The restitution of a ball's first bounce, from the apex of its rebound (or, on a bouncy surface, a parabola fit)."""
+    """The restitution of a ball's first bounce, from the apex of its rebound (or, on a bouncy surface, a
+    parabola fit)."""
     b = ball.bounces[0]
     end = ball.bounces[1].time if len(ball.bounces) > 1 else np.inf
     rise = ball.positions[(ball.times > b.time) & (ball.times < end), 2].max() - contact_z
@@ -296,7 +297,8 @@ def test_every_surface_has_its_configured_restitution_at_every_speed(drake_sim, 
     assert ball.bounces[0].body == {"cup": "cup_bottom", "liquid": "cup_liquid"}.get(surface, surface)
     e = rebound_restitution(ball, contact_z, speed)
     expected = getattr(cfg, surface).restitution
-    assert e == pytest.approx(expected, abs=0.01), f"{surface}: restitution {e:.3f} at {speed} m/s, configured {expected}"
+    assert e == pytest.approx(expected, abs=0.01), \
+        f"{surface}: restitution {e:.3f} at {speed} m/s, configured {expected}"
 
 
 @pytest.mark.parametrize("surface", ["table", "floor", "cup", "liquid"])
@@ -305,13 +307,14 @@ def test_every_surface_has_its_configured_friction(drake_sim, empty_cup_sim, sur
     sim = empty_cup_sim if surface == "cup" else drake_sim
     cfg = sim.sim_config
     ball_phase = sim.ball
-    material = next(m for gid, m in ball_phase._materials.items()
-                    if ball_phase._geometry_body[gid] == {"cup": "cup_bottom", "liquid": "cup_liquid"}.get(surface, surface))
+    body = {"cup": "cup_bottom", "liquid": "cup_liquid"}.get(surface, surface)
+    material = next(m for gid, m in ball_phase._materials.items() if ball_phase._geometry_body[gid] == body)
     assert material.friction == getattr(cfg, surface).friction
     # the force element itself: a ball pressed 0.1 mm into a flat surface, sliding at 1 m/s without spin
     cup = sim.cup_position(CUP)
     top = {"table": cfg.table_top, "floor": 0.0, "cup": cup[2], "liquid": cup[2] + cfg.cup_liquid_depth}[surface]
-    xy = {"table": [1.0, 2.0], "floor": [cfg.table_size[0] / 2 + 0.5, 2.0], "cup": [0.0, CUP - 0.01]}.get(surface, [0.0, CUP])
+    xy = {"table": [1.0, 2.0], "floor": [cfg.table_size[0] / 2 + 0.5, 2.0],
+          "cup": [0.0, CUP - 0.01]}.get(surface, [0.0, CUP])
     plant, qctx = ball_phase.plant, ball_phase._query_context
     ball_phase.cup_joint.set_translation(qctx, CUP)
     p = np.array([*xy, top + cfg.ball_radius - 1e-4])
@@ -712,12 +715,14 @@ def test_the_bounce_search_s_caches_change_no_rollout(drake_sim, monkeypatch):
     assert min(r.n_bounces for r in stored) >= 4
     cached = [drake_sim.simulate(r.parameters, r.cup_position) for r in stored]
     ball = drake_sim.ball
-    full_values = lambda dense: (np.asarray(dense.get_segment_times()),  # noqa: E731
-                                 dense.vector_values(np.asarray(dense.get_segment_times())))
+
+    def full_values(dense):
+        return np.asarray(dense.get_segment_times()), dense.vector_values(np.asarray(dense.get_segment_times()))
+
     monkeypatch.setattr(ball, "_step_values", full_values)
     monkeypatch.setattr(ball, "_body_of_contact", ball._name_contact)
     uncached = [drake_sim.simulate(r.parameters, r.cup_position) for r in stored]
-    for r, a, b in zip(stored, cached, uncached):
+    for r, a, b in zip(stored, cached, uncached, strict=True):
         assert a.differences(b) == []
         assert_same(r, a)
         assert a.bounces == b.bounces and a.end_time == b.end_time
