@@ -60,7 +60,7 @@ import numpy as np
 from .errors import ConfigError
 from .rollout import Rollout
 
-__all__ = ["BaseLearner", "declared_hyperparameters", "nearest_stored_throw", "CAPABILITIES"]
+__all__ = ["BaseLearner", "declared_hyperparameters", "nearest_stored_throw", "policy_parameters", "CAPABILITIES"]
 
 #: What a learner may declare in ``capabilities``:
 #: ``"warm_start"``: it uses rollouts given to ``warm_start`` (else ``bp learn --warm-start`` is refused);
@@ -122,6 +122,15 @@ def nearest_stored_throw(rollouts: Sequence[Rollout], cup_position: np.ndarray, 
     if not table:
         return None
     return min(table, key=lambda r: abs(r.d2 - float(cup[1])))
+
+
+def policy_parameters(learner: Any, n_params: int) -> np.ndarray | None:
+    """(n_params,): the learner's own policy now, ``theta_`` (its mean, or its last plan), thrown without
+    exploration noise; None for a learner that keeps no ``theta_`` of the policy's shape."""
+    theta = getattr(learner, "theta_", None)
+    if not isinstance(theta, np.ndarray) or theta.shape != (int(n_params),):
+        return None
+    return np.array(theta, dtype=float)
 
 
 class BaseLearner:

@@ -4,7 +4,8 @@ A parameter file (``bp throw --params``, ``bp replay --params``) is one of:
 
 * a JSON list of numbers, or whitespace/comma-separated numbers;
 * ``{"parameters": [...]}``, optionally with ``"cup"`` (what ``bp store best``
-  prints): the throw at that cup unless another is asked for;
+  prints): the throw at that cup unless another is asked for; or ``bp learn
+  --json``'s summary, whose ``policy_parameters`` (the learner's policy) are taken;
 * ``{"throws": [{"parameters": [...], "cup_distance": C}, ...]}``
   (``datasets/known_good.json``): the entry for the cup asked for, else the first.
 
@@ -99,10 +100,11 @@ def throw_from_file(path: str, n_params: int, cup: float | None = None) -> tuple
     if isinstance(data, dict) and "parameters" not in data and isinstance(data.get("throws"), list):
         params, file_cup, label = _pick_throw(data, path, cup)
     elif isinstance(data, dict):
-        if "parameters" not in data:
-            raise ConfigError(f"{path!r} holds a JSON object without a 'parameters' key",
-                              'write {"parameters": [...]} or a plain JSON list')
-        params, file_cup = data["parameters"], _cup_of(data.get("cup"))
+        key = "parameters" if "parameters" in data else "policy_parameters"  # bp store best's, bp learn --json's
+        if key not in data or data[key] is None:
+            raise ConfigError(f"{path!r} holds a JSON object without 'parameters' (or a learner's "
+                              "'policy_parameters')", 'write {"parameters": [...]} or a plain JSON list')
+        params, file_cup = data[key], _cup_of(data.get("cup"))
         if cup is None and file_cup is not None:
             label = f"{path} (its cup, {file_cup:g} m)"
     else:

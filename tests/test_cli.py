@@ -534,3 +534,24 @@ def test_throw_seed_is_the_initial_policy_bp_learn_starts_from(tmp_path):
         first = store.rollouts()[0]
     assert json.loads(throw.stdout)["parameters"] == first.parameters.tolist()
     assert_user_error(runner().invoke(cli, ["throw", "--seed", "-1"]), "--seed", "-1")
+
+
+@pytest.mark.drake
+def test_learn_names_the_learned_policy_and_bp_throw_takes_its_summary(tmp_path):
+    """bp learn's summary gives the learner's own policy (theta_, thrown without exploration) beside the best
+    stored throw; its --json summary is a file bp throw --params takes (the policy at the run's cup)."""
+    out = tmp_path / "p.h5"
+    result = runner().invoke(cli, ["learn", "--plugin", "power", "--cup", "2.9", "--updates", "2", "--set",
+                                   "n_samples=4", "--out", str(out), "--json", "--quiet"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    policy, best = summary["policy_parameters"], summary["best_parameters"]
+    assert len(policy) == 15 and policy != best  # PoWER's mean after its last update is no sample of it
+    (tmp_path / "summary.json").write_text(result.stdout)
+    thrown = runner().invoke(cli, ["throw", "--params", str(tmp_path / "summary.json"), "--json"])
+    assert thrown.exit_code == 0, thrown.output
+    record = json.loads(thrown.stdout)
+    assert record["parameters"] == policy and record["cup_position"][1] == 2.9
+    text = runner().invoke(cli, ["learn", "--plugin", "power", "--cup", "2.9", "--updates", "1", "--out",
+                                 str(tmp_path / "q.h5"), "--quiet"])
+    assert "policy parameters: [" in text.output and "best parameters: [" in text.output

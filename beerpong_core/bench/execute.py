@@ -138,9 +138,11 @@ class _PolicyProbe:
     def __call__(self, result: Any) -> bool:
         if self.first is not None or not self.measured or not result.rollouts:
             return False
+        from ..learner import policy_parameters
+
         sim = self.experiment.simulator_
-        theta = getattr(self.experiment.learner_, "theta_", None)
-        if not isinstance(theta, np.ndarray) or theta.shape != (int(sim.n_params),):
+        theta = policy_parameters(self.experiment.learner_, sim.n_params)
+        if theta is None:
             self.measured = False
             return False
         last = result.rollouts[-1]

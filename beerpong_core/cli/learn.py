@@ -109,8 +109,12 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
 
         result = exp.run(out=out_path, on_rollout=on_rollout, on_open=on_open)
     run_id = result.run_id
+    from ..learner import policy_parameters
+
+    policy = policy_parameters(exp.learner_, exp.simulator_.n_params)
     summary = {"learner": learner_name, "scenario": scenario_name, "cup": exp.cup_distance_, "seed": seed,
-               "out": str(out_path), "run": run_id, **result.summary()}
+               "out": str(out_path), "run": run_id, **result.summary(),
+               "policy_parameters": None if policy is None else [float(x) for x in policy]}
     note = exp.learner_.summary() if (warm or model) and hasattr(exp.learner_, "summary") else ""
     if warm:
         summary["warm_start"] = {"stored": len(exp.prior_), "note": note}
@@ -139,6 +143,8 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
             click.echo(why)
         if summary["best_parameters"] is not None:
             click.echo(f"best parameters: {json.dumps([round(x, 6) for x in summary['best_parameters']])}")
+        if summary["policy_parameters"] is not None:  # what the learner would throw next, without exploration
+            click.echo(f"policy parameters: {json.dumps([round(x, 6) for x in summary['policy_parameters']])}")
         if note:
             click.echo(f"{'warm start' if warm else 'model'}: {note}")
         click.echo(f"stored in {out_path} ({run_id})")
