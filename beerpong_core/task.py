@@ -111,5 +111,6 @@ def task_of(simulator: Any) -> Task:
         return task
     n = int(simulator.n_params)
     low, high = (np.asarray(b, dtype=float) for b in simulator.parameter_bounds())
+    cup_low, cup_high = (float(x) for x in simulator.cup_range)
     return Task(n_params=n, parameter_names=tuple(f"p{i}" for i in range(n)), bounds=(low, high),
-                cup_range=tuple(float(x) for x in simulator.cup_range), default_cup=float(simulator.default_cup))
+                cup_range=(cup_low, cup_high), default_cup=float(simulator.default_cup))

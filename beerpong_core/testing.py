@@ -97,10 +97,11 @@ import json
 import math
 import typing
 import unittest
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from functools import partial
-from typing import Any, Callable, ClassVar, Iterable, Iterator, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -268,8 +269,9 @@ def _check_members(obj: Any, members: tuple[str, ...], protocol: type, check_nam
             _fail(f"{m} is None; {protocol.__name__}.{m} must be set ({where})")
     if not isinstance(obj, protocol):  # what the runtime check wants beyond the above
         _fail(f"{type(obj).__name__} is not a {protocol.__name__} ({where})")
-    if check_name and not (isinstance(obj.name, str) and obj.name):
-        _fail(f"name must be a non-empty str, got {obj.name!r}")
+    name = getattr(obj, "name", None)
+    if check_name and not (isinstance(name, str) and name):
+        _fail(f"name must be a non-empty str, got {name!r}")
 
 
 def _check_config(obj: Any) -> None:
@@ -522,7 +524,8 @@ def check_scenario_in_range(scenario: Any, *, cup_range: tuple[float, float] = (
             s = t.built(seed)
             for k in range(t.n):
                 d = s.cup_distance(k)
-                if not (isinstance(d, (int, float, np.floating)) and math.isfinite(d) and low - 1e-9 <= d <= high + 1e-9):
+                finite = isinstance(d, (int, float, np.floating)) and math.isfinite(d)
+                if not (finite and low - 1e-9 <= d <= high + 1e-9):
                     _fail(f"cup_distance({k}) = {d!r} m lies outside the simulator's cup range [{low}, {high}] m")
 
 
@@ -603,15 +606,18 @@ class LineSimulator:
                            cup_position=cup_position, reward=0.0, status="invalid_parameters")
         d2 = self.d2(p)
         t = float(cup_position[1])
-        bounces = (Bounce(0.5, [0.0, 0.5 * (d2 + 0.5), 0.82], "table"), Bounce(0.9, [0.0, d2, 0.82], "table"))
+        bounces = (Bounce(0.5, np.array([0.0, 0.5 * (d2 + 0.5), 0.82]), "table"),
+                   Bounce(0.9, np.array([0.0, d2, 0.82]), "table"))
         reward = math.exp(-((d2 - t) ** 2) / (2 * self.width**2))
         return Rollout(parameters=p, cup_position=cup_position, reward=reward, bounces=bounces,
-                       success=abs(d2 - t) < 0.02, release_time=0.1, release_position=[0, 0, 1],
-                       release_velocity=[0, 3, 1], final_position=[0, d2, 0.82], end_time=1.0)
+                       success=abs(d2 - t) < 0.02, release_time=0.1, release_position=np.array([0.0, 0.0, 1.0]),
+                       release_velocity=np.array([0.0, 3.0, 1.0]), final_position=np.array([0.0, d2, 0.82]),
+                       end_time=1.0)
 
 
 def _init_keywords(cls: type) -> list[inspect.Parameter]:
-    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    init: Callable[..., None] = typing.cast(Any, cls).__init__
+    params = list(inspect.signature(init).parameters.values())[1:]
     return [p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
 
 
@@ -734,7 +740,8 @@ def check_learner_hyperparameters(learner_cls: Any, *, n_rollouts: int = LEARNER
         keywords = _init_keywords(c)
         names = {p.name for p in keywords}
         if set(declared) != names:
-            _fail(f"hyperparameters {sorted(declared)} must name exactly the __init__ keyword arguments {sorted(names)}")
+            _fail(f"hyperparameters {sorted(declared)} must name exactly the __init__ keyword arguments "
+                  f"{sorted(names)}")
         for p in keywords:
             if p.default is inspect.Parameter.empty:
                 _fail(f"hyperparameter {p.name} needs a default (bp learn builds the learner with none given)")
@@ -887,7 +894,7 @@ def check_learner_learning_loop(learner_cls: Any, *, n_rollouts: int = LEARNER_R
         if sum(len(b) for b in told) != len(result.rollouts) or len(result.rollouts) != n:
             _fail(f"every evaluated rollout must be told: {len(result.rollouts)} evaluated, "
                   f"{sum(len(b) for b in told)} told")
-        for (cup, _), batch in zip(asked, told):
+        for (cup, _), batch in zip(asked, told, strict=False):
             if not all(np.array_equal(r.cup_position, cup) for r in batch):
                 _fail("a batch must be thrown at the one cup it was asked for")
 
@@ -899,7 +906,8 @@ LEARNER_CHECKS: tuple[Callable[..., None], ...] = (
     check_learner_tell_prefix, check_learner_warm_start, check_learner_learning_loop)
 
 
-def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0, label: str | None = None) -> list[Check]:
+def learner_checks(cls: Any, *, n_rollouts: int = LEARNER_ROLLOUTS, seed: int = 0,
+                   label: str | None = None) -> list[Check]:
     """The Learner contract as named checks, run on a :class:`LineSimulator`; ``cls`` is the class (or a :class:`Lazy`).
 
     The checks share the learner built with its defaults, the ``n_rollouts`` run and the prefix told, each made
@@ -926,7 +934,8 @@ def check_entry_resolves(entry: Any) -> None:
             _fail(f"its registered factory {entry.factory!r} does not import: {type(exc).__name__}: {exc}")
 
 
-def registry_checks(registry: Any = None, *, kinds: Sequence[str] = ("simulators", "learners", "scenarios")) -> list[Check]:
+def registry_checks(registry: Any = None, *,
+                    kinds: Sequence[str] = ("simulators", "learners", "scenarios")) -> list[Check]:
     """Every check on every registered plugin (what ``bp plugins --check`` runs).
 
     Each plugin's checks start with ``resolves`` (:func:`check_entry_resolves`); a registered factory that
@@ -936,7 +945,8 @@ def registry_checks(registry: Any = None, *, kinds: Sequence[str] = ("simulators
     from .plugins import get_registry
 
     reg = get_registry() if registry is None else registry
-    groups = {"simulators": simulator_checks, "learners": learner_checks, "scenarios": scenario_checks}
+    groups: dict[str, Callable[..., list[Check]]] = {
+        "simulators": simulator_checks, "learners": learner_checks, "scenarios": scenario_checks}
     out: list[Check] = []
     for kind in kinds:
         for name, entry in sorted(reg.of(kind).items()):

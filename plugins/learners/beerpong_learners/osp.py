@@ -85,9 +85,10 @@ constraint off (``first_bounce_margin = 0`` and ``release_window = 0`` too).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Sequence
+from typing import ClassVar
 
 import numpy as np
 
@@ -98,15 +99,32 @@ from beerpong_core.rollout import Rollout
 from . import osp_warm_start
 from .fit_cache import FitCache
 from .gp import single_blas_thread
-from .osp_constraints import (RELEASE_NOISE_STD, T2_NOISE_STD, Aim, Constraint, Deadline, FirstBounce,
-                              ReleaseBranch, log_factor, log_prob_many)
+from .osp_constraints import (
+    RELEASE_NOISE_STD,
+    T2_NOISE_STD,
+    Aim,
+    Constraint,
+    Deadline,
+    FirstBounce,
+    ReleaseBranch,
+    log_factor,
+    log_prob_many,
+)
 from .osp_design import InitialDesign
 from .osp_forward_model import BRANCH_MIN_POINTS, ForwardModel, GPForwardModel, Points
 from .osp_gp_fits import GPFits
 from .osp_interval import interval_log_prob, log_interval
-from .osp_objective import best_candidate, log_objective_mu_var_and_grad, plan
-from .osp_targets import (ForwardTarget, descent_crossing, first_contact, in_forward_model, model_target,
-                          release_time, rim_crossing, second_bounce_time)
+from .osp_objective import Candidate, PlanResult, best_candidate, log_objective_mu_var_and_grad, plan
+from .osp_targets import (
+    ForwardTarget,
+    descent_crossing,
+    first_contact,
+    in_forward_model,
+    model_target,
+    release_time,
+    rim_crossing,
+    second_bounce_time,
+)
 
 # model_target ... BRANCH_MIN_POINTS: re-exported for the code that imported them from here before the split
 __all__ = ["OneStepPilco", "model_target", "in_forward_model", "rim_crossing", "descent_crossing", "first_contact",
@@ -115,7 +133,9 @@ __all__ = ["OneStepPilco", "model_target", "in_forward_model", "rim_crossing", "
 
 
 def fit_file_of(store: str) -> Path:
-    """Where a store's shipped GP fits lie: ``NAME.gp-fits.json`` beside ``NAME.h5`` (``datasets/make_run42_fits.py``)."""
+    """Where a store's shipped GP fits lie: ``NAME.gp-fits.json`` beside ``NAME.h5``.
+
+    ``datasets/make_run42_fits.py`` writes them."""
     p = Path(store)
     return p.with_name(p.stem + ".gp-fits.json")
 
@@ -220,7 +240,9 @@ class OneStepPilco(BaseLearner):
 
     @property
     def deadline_(self) -> float:
-        """The second bounce's deadline (s): ``deadline``, else the task's episode length (the paper's 2 s without one)."""
+        """The second bounce's deadline (s): ``deadline``, else the task's episode length.
+
+        The paper's 2 s without one."""
         return self._task_value("deadline", lambda t: t.episode_length, 2.0)
 
     @property
@@ -249,7 +271,7 @@ class OneStepPilco(BaseLearner):
         self.design_ = InitialDesign(self.n_initial, self.initial_std)
         self.discarded_: list[np.ndarray] = []
         self._since_refit = 0  # points added since the last refit of the hyperparameters
-        self.last_plan_ = None
+        self.last_plan_: PlanResult | None = None
         self._from_model_file = False  # started from a format-1 model file's points
         self._pending_prior: list[Rollout] = []  # warm-start rollouts not yet model data (taken at the first ask)
         self.warm_start_kept_ = 0
@@ -371,7 +393,8 @@ class OneStepPilco(BaseLearner):
                                    "was fitted from, taken as a warm start takes them")
             return
         self._add(gp.X_, gp.y_)
-        self.model_.loaded_gp_ = gp  # the first fit starts from its hyperparameters
+        if isinstance(self.model_, GPForwardModel):  # another forward model fits from the points alone
+            self.model_.loaded_gp_ = gp  # the first fit starts from its hyperparameters
         self._from_model_file = True
         self.model_summary_ = (f"model {path}: {len(gp.y_)} points of the forward model only (a format-1 file: no "
                                "release times or bounces; refit it with bp gp fit --out for a model as good as a "
@@ -404,7 +427,9 @@ class OneStepPilco(BaseLearner):
         return log_prob_many(self.constraints_, X, Aim(target), score)
 
     def _start_indices(self, target: float) -> np.ndarray:
-        """Where SQP starts: rows of ``X_`` of the ``n_seeds`` executed throws the model rates best for ``target``, best first."""
+        """Where SQP starts: rows of ``X_`` of the ``n_seeds`` executed throws.
+
+        The ones the model rates best for ``target``, best first."""
         idx = np.flatnonzero(self.in_model_)
         if not idx.size:
             return np.array([self._best_index(target)])
@@ -456,8 +481,8 @@ class OneStepPilco(BaseLearner):
             n_perturbed = max(0, int(self.n_starts) - len(seeds))
             groups = [np.vstack([seeds[0], seeds[0] + std * self.rng_.standard_normal((n_perturbed, self.n_params_))])]
             groups += [s[None, :] for s in seeds[1:]]
-            candidates = []
-            for row, starts in zip(seed_rows, groups):
+            candidates: list[Candidate] = []
+            for row, starts in zip(seed_rows, groups, strict=True):
                 # each group plans inside the release branch of its seed throw, on that branch's model
                 aim = Aim(target, float(self.release_[row]))
                 group_factor = log_factor(self.constraints_, aim)

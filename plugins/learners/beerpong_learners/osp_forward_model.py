@@ -91,8 +91,15 @@ class GPForwardModel:
         return self.gp_ is not None
 
     @property
+    def gp(self) -> GaussianProcess:
+        """The global GP; an error before the first :meth:`fit`."""
+        if self.gp_ is None:
+            raise RuntimeError("the forward model is not fitted yet: call fit() first")
+        return self.gp_
+
+    @property
     def X_(self) -> np.ndarray:
-        return self.gp_.X_
+        return self.gp.X_
 
     def fit(self, points: Points, fits: GPFits) -> bool:
         first = self.gp_ is None
@@ -103,17 +110,21 @@ class GPForwardModel:
         return self.refitted_
 
     def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.gp_.predict(X)
+        mean, var = self.gp.predict(X, return_var=True)
+        return mean, var
 
     def predict_with_grad(self, theta: np.ndarray):
-        return self.gp_.predict_with_grad(theta)
+        return self.gp.predict_with_grad(theta)
 
     def for_start(self, row: int) -> GaussianProcess:
-        return self.branch_gp(row) or self.gp_
+        return self.branch_gp(row) or self.gp
 
     def branch_gp(self, row: int) -> GaussianProcess | None:
         """The GP of the release branch of point ``row``, or None (then the global one: module docstring)."""
-        points, release_time = self._points, float(self._points.release[row])
+        points, fits = self._points, self._fits
+        if points is None or fits is None:
+            raise RuntimeError("the forward model is not fitted yet: call fit() first")
+        release_time = float(points.release[row])
         if self.branch_window <= 0 or not math.isfinite(release_time):
             return None
         if np.isnan(points.release[points.in_model]).any():
@@ -122,7 +133,7 @@ class GPForwardModel:
         if mask.sum() < self.branch_min_points:
             return None
         # first=False: no restarts, even for a new model (a new one is still optimised, as refit=True)
-        gp = self._fits.fit(self.branch_gps_.get(row), points.X[mask], points.y[mask], self._fits.noise_var,
+        gp = fits.fit(self.branch_gps_.get(row), points.X[mask], points.y[mask], fits.noise_var,
                             refit=self.refitted_ or row not in self.branch_gps_, first=False)
         self.branch_gps_[row] = gp
         return gp

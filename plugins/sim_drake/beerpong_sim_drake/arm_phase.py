@@ -99,7 +99,7 @@ class ArmPhase:
         h = config.control_step
         builder = DiagramBuilder()
         plant = builder.AddSystem(MultibodyPlant(time_step=h))
-        held = {JOINT_NAMES[j]: angle for j, angle in zip(HELD, config.held_joints)}
+        held = {JOINT_NAMES[j]: angle for j, angle in zip(HELD, config.held_joints, strict=True)}
         Parser(plant).AddModelsFromString(
             wam_urdf(config.holder_offset, config.holder_mass + config.ball_mass, config.ball_radius, held), "urdf")
         plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base"), mount_pose(config))
@@ -108,7 +108,8 @@ class ArmPhase:
         n = plant.num_positions()
         zeros = np.zeros((2 * n, 2))
         self._state_source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold([0.0, 1.0], zeros)))
-        self._accel_source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold([0.0, 1.0], zeros[:n])))
+        accel = PiecewisePolynomial.FirstOrderHold([0.0, 1.0], zeros[:n])
+        self._accel_source = builder.AddSystem(TrajectorySource(accel))
         inv_dyn = builder.AddSystem(InverseDynamics(plant))
         active = list(ACTIVE)
         pid = builder.AddSystem(PidController(np.array(config.kp)[active], np.zeros(n), np.array(config.kd)[active]))
@@ -208,7 +209,8 @@ class ArmPhase:
                 return result
             if t_next >= t_end - 1e-12:
                 nan3 = np.full(3, np.nan)
-                return ArmResult(False, -1, float("nan"), nan3, nan3, nan3, acc, *self._torque_use(torque_log, len(acc)),
+                return ArmResult(False, -1, float("nan"), nan3, nan3, nan3, acc,
+                                 *self._torque_use(torque_log, len(acc)),
                                  joint_positions=np.vstack([q_d[:1], data[:n].T]))
 
     def _torque_use(self, torque_log, n: int) -> tuple[np.ndarray, float]:

@@ -28,8 +28,9 @@ inputs give bit-identical rollouts, in one process or across processes.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -80,7 +81,8 @@ class DrakeWamSimulator:
                              alpha_x=config.dmp_alpha_x, tau=config.dmp_tau, goal_filter=config.dmp_goal_filter),
         )
         self.n_params = self.policy.n_params
-        self.cup_range = tuple(config.cup_range)
+        cup_low, cup_high = config.cup_range
+        self.cup_range = (float(cup_low), float(cup_high))
         self.default_cup = config.default_cup
         self.cup = CupGeometry(config.cup_bottom_radius, config.cup_top_radius, config.cup_height)
         self._arm: ArmPhase | None = None
@@ -127,7 +129,7 @@ class DrakeWamSimulator:
         return lo, hi
 
     # ------------------------------------------------------------ phases
-    def build(self) -> "DrakeWamSimulator":
+    def build(self) -> DrakeWamSimulator:
         """Build both Drake diagrams now (they are otherwise built on first use); returns self."""
         _ = self.arm, self.ball
         return self
@@ -144,7 +146,8 @@ class DrakeWamSimulator:
             self._ball = BallPhase(self._config)
         return self._ball
 
-    def desired_trajectory(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
+    def desired_trajectory(
+            self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
         """``(t, q_d, v_d, a_d, flags)``: the active joints' desired trajectory (n, 3), clipped to the limits.
 
         Desired positions beyond the limits (less the margin) are clipped, with
@@ -195,7 +198,7 @@ class DrakeWamSimulator:
         rollout, motion = self._simulate(params, cup_position, True)
         return rollout, record_html(self._config, rollout, motion, fps=fps)
 
-    def _simulate(self, params: Any, cup_position: Any, record_trajectory: bool) -> tuple[Rollout, "Motion | None"]:
+    def _simulate(self, params: Any, cup_position: Any, record_trajectory: bool) -> tuple[Rollout, Motion | None]:
         """The rollout and, for a throw that was simulated, its :class:`Motion`."""
         cup_position = np.asarray(cup_position, dtype=float)
         if cup_position.shape != (3,) or not np.all(np.isfinite(cup_position)):
@@ -212,9 +215,12 @@ class DrakeWamSimulator:
         try:
             arm = self.arm.run(t, q_d, v_d, a_d, t_stop=self.settle_time(t, v_d, a_d))
         except RuntimeError:
-            return Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="solver_failed", flags=flags), None
+            failed = Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="solver_failed", flags=flags)
+            return failed, None
+        assert arm.joint_positions is not None  # ArmPhase.run always records them
         motion = Motion(t, q_d, arm.joint_positions)
-        torque = {"peak_torque_ratio": float(np.max(arm.torque_ratio)), "saturated_time": arm.saturated_time}
+        torque: dict[str, Any] = {"peak_torque_ratio": float(np.max(arm.torque_ratio)),
+                                  "saturated_time": float(arm.saturated_time)}
         if arm.torque_saturated:
             flags = flags + ("torque_saturated",)
             if c.torque_limit_mode == "fail":  # a real controller faults: the throw stops, nothing is released

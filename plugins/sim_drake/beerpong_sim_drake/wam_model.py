@@ -172,7 +172,8 @@ def wam_urdf(holder_offset: float, holder_mass: float, ball_radius: float,
     parts.append(
         f'<link name="holder"><inertial><origin xyz="0 0 {-ball_radius:.4f}"/><mass value="{holder_mass}"/>'
         f'<inertia ixx="{ri:.6g}" ixy="0" ixz="0" iyy="{ri:.6g}" iyz="0" izz="{ri:.6g}"/></inertial>'
-        f'<visual><origin xyz="0 0 {-ball_radius - 0.005:.4f}"/><geometry><cylinder radius="{ball_radius * 1.4:.4f}" length="0.01"/></geometry>'
+        f'<visual><origin xyz="0 0 {-ball_radius - 0.005:.4f}"/>'
+        f'<geometry><cylinder radius="{ball_radius * 1.4:.4f}" length="0.01"/></geometry>'
         '<material name="holder"><color rgba="0.2 0.4 0.8 1"/></material></visual></link>'
     )
     parts.append(
