@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
@@ -95,6 +96,14 @@ def _read_problem(exc: BaseException, checksummed: bool) -> str:
     return f"HDF5 cannot read it ({text})"
 
 
+#: A SWMR reader reads a dataset again this many times in all before its failure counts as damage, pausing
+#: ``LIVE_READ_PAUSE`` seconds and refreshing the dataset between attempts: a writer that appends a row
+#: rewrites the dataset's last (compressed, checksummed) chunk, and a read that overlaps the rewrite can see
+#: the chunk half written.  A damaged file fails every attempt, within ``LIVE_READ_ATTEMPTS * LIVE_READ_PAUSE``.
+LIVE_READ_ATTEMPTS = 5
+LIVE_READ_PAUSE = 0.02
+
+
 class StoreReader:
     """Read access to a store; made by :func:`open_store`.  A context manager.
 
@@ -150,7 +159,19 @@ class StoreReader:
                 tail = tuple(lay.n_params if t == _P else t for t in col.tail)
                 check_claim(stop, col, tail, ds.dtype.itemsize, name in lay.deflated, self.path.stat().st_size,
                             lay.run_id, self.path)
-            return ds[:stop]
+            return self._read(ds, slice(0, stop))
+
+    def _read(self, ds: h5py.Dataset, rows: slice) -> np.ndarray:
+        """``ds[rows]``; a SWMR reader tries again (``LIVE_READ_ATTEMPTS``) while a writer may be rewriting it."""
+        for attempt in range(1, LIVE_READ_ATTEMPTS + 1):
+            try:
+                return ds[rows]
+            except _H5_ERRORS:
+                if not self._swmr or attempt == LIVE_READ_ATTEMPTS:
+                    raise
+                time.sleep(LIVE_READ_PAUSE)
+                ds.refresh()
+        raise AssertionError("unreachable")
 
     def _info(self, run_id: str, lay: RunLayout) -> RunInfo:
         n = int(self._rows(lay, _N_COMPLETE, 1)[0])
@@ -280,7 +301,7 @@ class StoreReader:
                     raise _Corrupt(f"its trajectory (rows {t0} to {t0 + nt - 1}) lies outside the trajectory table "
                                    f"({ds.shape[0]} rows)")
                 with self._reading(lay, "trajectory"):
-                    return ds[t0:t0 + nt] if nt else np.zeros((0, 4), dtype=np.float32)
+                    return self._read(ds, slice(t0, t0 + nt)) if nt else np.zeros((0, 4), dtype=np.float32)
         statuses = lay.codes["status"]
         bodies = lay.codes["bounces_body"]
         out = []
