@@ -401,7 +401,9 @@ def check_simulator_bad_parameters(sim: Any, *, n_random: int = 2, seed: int = 0
 def check_simulator_task(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
     """The simulator's :class:`~beerpong_core.task.Task` (its ``task()``, or one made of its members) agrees with
     ``n_params``, ``parameter_bounds()``, ``cup_range`` and ``default_cup``, names ``n_params`` distinct
-    parameters and is JSON-serialisable."""
+    parameters and is JSON-serialisable.  The robot's facts are optional; those given must agree with each
+    other: a policy's start posture within the chain's limits, the desired trajectory of an initial parameter
+    vector finite at the control step."""
     from .task import Task, task_of
 
     with _Simulator.of(sim, n_random=n_random, seed=seed).checking("task") as t:
@@ -418,6 +420,24 @@ def check_simulator_task(sim: Any, *, n_random: int = 2, seed: int = 0) -> None:
         if len(set(task.parameter_names)) != task.n_params:
             _fail("task().parameter_names must be n_params distinct names")
         json.dumps(task.to_dict())
+        _check_task_robot(task, s)
+
+
+def _check_task_robot(task: Any, s: Any) -> None:
+    """The robot's facts of a task, where given (:func:`check_simulator_task`)."""
+    robot, policy = task.robot, task.policy
+    if robot is not None and policy is not None:
+        start = np.asarray(policy.start, dtype=float)
+        if robot.lower is not None and np.any(start < np.asarray(robot.lower) - 1e-9):
+            _fail(f"task().policy.start {policy.start} lies below the chain's lower limits {robot.lower}")
+        if robot.upper is not None and np.any(start > np.asarray(robot.upper) + 1e-9):
+            _fail(f"task().policy.start {policy.start} lies above the chain's upper limits {robot.upper}")
+    if policy is not None:
+        step = task.control_step or 0.01
+        duration = task.episode_length or 1.0
+        _, q, qd, qdd = policy.trajectory(s.initial_parameters(np.random.default_rng(0)), step, duration)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd))):
+            _fail("task().policy.trajectory of an initial parameter vector is not finite")
 
 
 #: Every simulator check, in the order the groups run them.
@@ -524,8 +544,8 @@ def check_scenario_in_range(scenario: Any, *, cup_range: tuple[float, float] = (
             s = t.built(seed)
             for k in range(t.n):
                 d = s.cup_distance(k)
-                finite = isinstance(d, (int, float, np.floating)) and math.isfinite(d)
-                if not (finite and low - 1e-9 <= d <= high + 1e-9):
+                if not (isinstance(d, (int, float, np.floating)) and math.isfinite(d)
+                        and low - 1e-9 <= d <= high + 1e-9):
                     _fail(f"cup_distance({k}) = {d!r} m lies outside the simulator's cup range [{low}, {high}] m")
 
 
@@ -616,8 +636,7 @@ class LineSimulator:
 
 
 def _init_keywords(cls: type) -> list[inspect.Parameter]:
-    init: Callable[..., None] = typing.cast(Any, cls).__init__
-    params = list(inspect.signature(init).parameters.values())[1:]
+    params = list(inspect.signature(typing.cast(Any, cls).__init__).parameters.values())[1:]
     return [p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
 
 
@@ -945,8 +964,8 @@ def registry_checks(registry: Any = None, *,
     from .plugins import get_registry
 
     reg = get_registry() if registry is None else registry
-    groups: dict[str, Callable[..., list[Check]]] = {
-        "simulators": simulator_checks, "learners": learner_checks, "scenarios": scenario_checks}
+    groups: dict[str, Callable[..., list[Check]]] = {"simulators": simulator_checks, "learners": learner_checks,
+                                                     "scenarios": scenario_checks}
     out: list[Check] = []
     for kind in kinds:
         for name, entry in sorted(reg.of(kind).items()):

@@ -133,9 +133,8 @@ __all__ = ["OneStepPilco", "model_target", "in_forward_model", "rim_crossing", "
 
 
 def fit_file_of(store: str) -> Path:
-    """Where a store's shipped GP fits lie: ``NAME.gp-fits.json`` beside ``NAME.h5``.
-
-    ``datasets/make_run42_fits.py`` writes them."""
+    """Where a store's shipped GP fits lie: ``NAME.gp-fits.json`` beside ``NAME.h5``
+    (``datasets/make_run42_fits.py``)."""
     p = Path(store)
     return p.with_name(p.stem + ".gp-fits.json")
 
@@ -240,9 +239,8 @@ class OneStepPilco(BaseLearner):
 
     @property
     def deadline_(self) -> float:
-        """The second bounce's deadline (s): ``deadline``, else the task's episode length.
-
-        The paper's 2 s without one."""
+        """The second bounce's deadline (s): ``deadline``, else the task's episode length (the paper's 2 s without
+        one)."""
         return self._task_value("deadline", lambda t: t.episode_length, 2.0)
 
     @property
@@ -307,6 +305,7 @@ class OneStepPilco(BaseLearner):
         self._since_refit += len(targets)
 
     def _add_rollouts(self, rollouts: Sequence[Rollout]) -> None:
+        self.model_.observe(rollouts)
         rule = self.forward_target
         self._add(np.array([r.parameters for r in rollouts]), np.array([rule.value(r) for r in rollouts]),
                   np.array([rule.includes(r) for r in rollouts], dtype=bool),
@@ -351,7 +350,7 @@ class OneStepPilco(BaseLearner):
         self._add_rollouts(kept)
         self._since_refit = self.refit_every  # refit on the first proposal
         self.warm_start_kept_ = len(kept)
-        self.warm_start_summary_ = (f"osp kept {len(kept)} of {len(good)} stored rollouts" + (
+        self.warm_start_summary_ = (f"{self.name} kept {len(kept)} of {len(good)} stored rollouts" + (
             f" (warm_start_max: those whose model target lies nearest the cup at {float(cup_position[1]):.2f} m, "
             "and the failed throws nearest them)" if len(kept) < len(good) else ""))
 
@@ -393,7 +392,7 @@ class OneStepPilco(BaseLearner):
                                    "was fitted from, taken as a warm start takes them")
             return
         self._add(gp.X_, gp.y_)
-        if isinstance(self.model_, GPForwardModel):  # another forward model fits from the points alone
+        if isinstance(self.model_, GPForwardModel):
             self.model_.loaded_gp_ = gp  # the first fit starts from its hyperparameters
         self._from_model_file = True
         self.model_summary_ = (f"model {path}: {len(gp.y_)} points of the forward model only (a format-1 file: no "
@@ -427,9 +426,8 @@ class OneStepPilco(BaseLearner):
         return log_prob_many(self.constraints_, X, Aim(target), score)
 
     def _start_indices(self, target: float) -> np.ndarray:
-        """Where SQP starts: rows of ``X_`` of the ``n_seeds`` executed throws.
-
-        The ones the model rates best for ``target``, best first."""
+        """Where SQP starts: rows of ``X_`` of the ``n_seeds`` executed throws the model rates best for ``target``,
+        best first."""
         idx = np.flatnonzero(self.in_model_)
         if not idx.size:
             return np.array([self._best_index(target)])

@@ -3,8 +3,10 @@
 :class:`ForwardModel` is what :class:`~.osp.OneStepPilco` needs of one: fit it
 on the learner's points (:class:`Points`) each round, predict many points
 (to rank where SQP starts), and give the model a plan from one of the points
-uses (``predict_with_grad`` and ``X_``: :class:`.osp_objective.Predictor`).
-A physics-informed model is a second implementation of the same interface.
+uses (``predict_with_grad`` and ``X_``: :class:`.osp_objective.Predictor`),
+and take what the rollouts behind new points teach beyond their targets
+(``observe``: nothing, for the GP).  A physics-informed model
+(:mod:`.osp_physics_model`) is a second implementation of the same interface.
 
 :class:`GPForwardModel` is the paper's, with release branches: one GP on the
 forward model's points (the paper's 2.4), and, with ``branch_window`` > 0,
@@ -25,10 +27,13 @@ plans): their branch is unknown, and a branch model would drop them.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Protocol, cast, runtime_checkable
 
 import numpy as np
+
+from beerpong_core.rollout import Rollout
 
 from .gp import GaussianProcess
 from .osp_gp_fits import GPFits
@@ -71,6 +76,12 @@ class ForwardModel(Protocol):
         """The model a plan that starts from point ``row`` of the last fit's points uses."""
         ...
 
+    def observe(self, rollouts: Sequence[Rollout]) -> None:
+        """Take what the rollouts behind the learner's new points teach beyond their targets (:class:`Points`
+        holds only those): a physics-informed model reads their release and bounces.  Called before the points
+        are added, in their order; a model that needs no more than :class:`Points` does nothing."""
+        ...
+
 
 @dataclass(eq=False)
 class GPForwardModel:
@@ -91,15 +102,15 @@ class GPForwardModel:
         return self.gp_ is not None
 
     @property
-    def gp(self) -> GaussianProcess:
-        """The global GP; an error before the first :meth:`fit`."""
-        if self.gp_ is None:
-            raise RuntimeError("the forward model is not fitted yet: call fit() first")
-        return self.gp_
+    def X_(self) -> np.ndarray:
+        return self._gp.X_
 
     @property
-    def X_(self) -> np.ndarray:
-        return self.gp.X_
+    def _gp(self) -> GaussianProcess:
+        """The global GP (fitted: the learner plans only after the first fit)."""
+        if self.gp_ is None:
+            raise RuntimeError("GPForwardModel used before its first fit")
+        return self.gp_
 
     def fit(self, points: Points, fits: GPFits) -> bool:
         first = self.gp_ is None
@@ -110,20 +121,22 @@ class GPForwardModel:
         return self.refitted_
 
     def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        mean, var = self.gp.predict(X, return_var=True)
-        return mean, var
+        return cast(tuple[np.ndarray, np.ndarray], self._gp.predict(X))
 
-    def predict_with_grad(self, theta: np.ndarray):
-        return self.gp.predict_with_grad(theta)
+    def predict_with_grad(self, theta: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+        return self._gp.predict_with_grad(theta)
 
     def for_start(self, row: int) -> GaussianProcess:
-        return self.branch_gp(row) or self.gp
+        return self.branch_gp(row) or self._gp
+
+    def observe(self, rollouts: Sequence[Rollout]) -> None:
+        """Nothing: the GP learns the points' targets only."""
 
     def branch_gp(self, row: int) -> GaussianProcess | None:
         """The GP of the release branch of point ``row``, or None (then the global one: module docstring)."""
         points, fits = self._points, self._fits
         if points is None or fits is None:
-            raise RuntimeError("the forward model is not fitted yet: call fit() first")
+            raise RuntimeError("GPForwardModel used before its first fit")
         release_time = float(points.release[row])
         if self.branch_window <= 0 or not math.isfinite(release_time):
             return None
@@ -134,6 +147,6 @@ class GPForwardModel:
             return None
         # first=False: no restarts, even for a new model (a new one is still optimised, as refit=True)
         gp = fits.fit(self.branch_gps_.get(row), points.X[mask], points.y[mask], fits.noise_var,
-                            refit=self.refitted_ or row not in self.branch_gps_, first=False)
+                      refit=self.refitted_ or row not in self.branch_gps_, first=False)
         self.branch_gps_[row] = gp
         return gp

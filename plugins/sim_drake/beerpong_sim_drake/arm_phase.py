@@ -57,7 +57,7 @@ from pydrake.systems.primitives import Adder, LogVectorOutput, Saturation, Traje
 from pydrake.trajectories import PiecewisePolynomial
 
 from .config import DrakeSimConfig
-from .wam_model import JOINT_NAMES, TORQUE_LIMITS, wam_urdf
+from .wam_model import JOINT_NAMES, TORQUE_LIMITS, opening_axis, wam_urdf
 
 __all__ = ["ArmPhase", "ArmResult", "GRAVITY", "mount_pose"]
 
@@ -99,7 +99,7 @@ class ArmPhase:
         h = config.control_step
         builder = DiagramBuilder()
         plant = builder.AddSystem(MultibodyPlant(time_step=h))
-        held = {JOINT_NAMES[j]: angle for j, angle in zip(HELD, config.held_joints, strict=True)}
+        held = {JOINT_NAMES[j]: angle for j, angle in zip(HELD, config.held_joints, strict=False)}
         Parser(plant).AddModelsFromString(
             wam_urdf(config.holder_offset, config.holder_mass + config.ball_mass, config.ball_radius, held), "urdf")
         plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base"), mount_pose(config))
@@ -108,8 +108,8 @@ class ArmPhase:
         n = plant.num_positions()
         zeros = np.zeros((2 * n, 2))
         self._state_source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold([0.0, 1.0], zeros)))
-        accel = PiecewisePolynomial.FirstOrderHold([0.0, 1.0], zeros[:n])
-        self._accel_source = builder.AddSystem(TrajectorySource(accel))
+        self._accel_source = builder.AddSystem(
+            TrajectorySource(PiecewisePolynomial.FirstOrderHold([0.0, 1.0], zeros[:n])))
         inv_dyn = builder.AddSystem(InverseDynamics(plant))
         active = list(ACTIVE)
         pid = builder.AddSystem(PidController(np.array(config.kp)[active], np.zeros(n), np.array(config.kd)[active]))
@@ -136,8 +136,7 @@ class ArmPhase:
         self._holder_frame = self._holder.body_frame()
         # opening axis in the holder frame: the holder's x is the swing direction (world +y at q = 0),
         # its -z points away from the palm's tool axis; tilt rotates x towards -z
-        b = config.holder_opening_tilt
-        self._opening = np.array([np.cos(b), 0.0, -np.sin(b)])
+        self._opening = opening_axis(config.holder_opening_tilt)
 
     def holder_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World positions of the held ball's centre (n, 3) and the holder's opening axes (n, 3) for ``q`` (n, 3)."""

@@ -38,12 +38,12 @@ from beerpong_core.dmp import DMPConfig, DMPPolicy, paper_initial_parameters
 from beerpong_core.errors import ConfigError
 from beerpong_core.reward import CupGeometry, is_success, paper_reward
 from beerpong_core.rollout import Rollout
-from beerpong_core.task import Task, dmp_parameter_names
+from beerpong_core.task import ChainJoint, Holder, KinematicChain, Task, dmp_parameter_names
 
-from .arm_phase import ACTIVE, ArmPhase
+from .arm_phase import ACTIVE, GRAVITY, HELD, ArmPhase, mount_pose
 from .ball_phase import BallPhase
 from .config import DrakeSimConfig
-from .wam_model import JOINT_LOWER, JOINT_UPPER, VELOCITY_LIMITS
+from .wam_model import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, LINKS, VELOCITY_LIMITS, joint_frame, opening_axis
 
 __all__ = ["DrakeWamSimulator", "Motion"]
 
@@ -54,7 +54,7 @@ class Motion:
 
     t: np.ndarray  # (n,) control times, s
     q_desired: np.ndarray  # (n, 3) desired active joint angles (clipped to the limits), rad
-    q_simulated: np.ndarray  # (k, 3) simulated active joint angles at t[:k], up to release (or the arm's stop)
+    q_simulated: np.ndarray | None  # (k, 3) simulated active joint angles at t[:k], up to release (or the arm's stop)
 
 
 class DrakeWamSimulator:
@@ -81,8 +81,7 @@ class DrakeWamSimulator:
                              alpha_x=config.dmp_alpha_x, tau=config.dmp_tau, goal_filter=config.dmp_goal_filter),
         )
         self.n_params = self.policy.n_params
-        cup_low, cup_high = config.cup_range
-        self.cup_range = (float(cup_low), float(cup_high))
+        self.cup_range: tuple[float, float] = (float(config.cup_range[0]), float(config.cup_range[1]))
         self.default_cup = config.default_cup
         self.cup = CupGeometry(config.cup_bottom_radius, config.cup_top_radius, config.cup_height)
         self._arm: ArmPhase | None = None
@@ -118,7 +117,32 @@ class DrakeWamSimulator:
                     bounds=self.parameter_bounds(), cup_range=self.cup_range, default_cup=self.default_cup,
                     cup=self.cup, ball_radius=c.ball_radius,
                     table_y=(c.table_center_y - half, c.table_center_y + half), table_height=c.table_top,
-                    episode_length=c.episode_duration)
+                    episode_length=c.episode_duration, robot=self.kinematic_chain(), holder=self.holder(),
+                    policy=self.policy, gravity=_vector3(GRAVITY), control_step=c.control_step)
+
+    def kinematic_chain(self) -> KinematicChain:
+        """The arm as the plant is built from it (``wam_model``, ``arm_phase.mount_pose``): the 7 joints with the
+        held ones at their angles, the holder frame on the palm, the limits of the active joints' desired motion."""
+        c = self._config
+        held = dict(zip(HELD, c.held_joints, strict=False))  # as the arm phase welds them
+        joints = []
+        for j, name in enumerate(JOINT_NAMES):
+            xyz, rotation = joint_frame(LINKS[j + 1])
+            joints.append(ChainJoint(name=name, xyz=_vector3(xyz), rotation=_matrix3(rotation), axis=(0.0, 0.0, 1.0),
+                                     held=held.get(j)))
+        mount = mount_pose(c)
+        active = list(ACTIVE)
+        return KinematicChain(joints=tuple(joints), base_xyz=_vector3(mount.translation()),
+                              base_rotation=_matrix3(mount.rotation().matrix()), tool_xyz=(0.0, 0.0, c.holder_offset),
+                              lower=tuple(float(x) for x in JOINT_LOWER[active] + c.joint_limit_margin),
+                              upper=tuple(float(x) for x in JOINT_UPPER[active] - c.joint_limit_margin),
+                              velocity_limits=tuple(float(x) for x in VELOCITY_LIMITS[active]))
+
+    def holder(self) -> Holder:
+        """The holder's opening (in the holder frame) and the release rule, as ``arm_phase`` applies them."""
+        c = self._config
+        return Holder(opening=_vector3(opening_axis(c.holder_opening_tilt)), release_rule=c.release_rule,
+                      release_threshold=c.release_acceleration)
 
     def parameter_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Goals within the joint limits (less the margin), weights within +-2 rad."""
@@ -146,8 +170,8 @@ class DrakeWamSimulator:
             self._ball = BallPhase(self._config)
         return self._ball
 
-    def desired_trajectory(
-            self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
+    def desired_trajectory(self, params: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
         """``(t, q_d, v_d, a_d, flags)``: the active joints' desired trajectory (n, 3), clipped to the limits.
 
         Desired positions beyond the limits (less the margin) are clipped, with
@@ -215,21 +239,20 @@ class DrakeWamSimulator:
         try:
             arm = self.arm.run(t, q_d, v_d, a_d, t_stop=self.settle_time(t, v_d, a_d))
         except RuntimeError:
-            failed = Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="solver_failed", flags=flags)
-            return failed, None
-        assert arm.joint_positions is not None  # ArmPhase.run always records them
+            return Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="solver_failed",
+                           flags=flags), None
         motion = Motion(t, q_d, arm.joint_positions)
-        torque: dict[str, Any] = {"peak_torque_ratio": float(np.max(arm.torque_ratio)),
-                                  "saturated_time": float(arm.saturated_time)}
+        peak, saturated = float(np.max(arm.torque_ratio)), arm.saturated_time
         if arm.torque_saturated:
             flags = flags + ("torque_saturated",)
             if c.torque_limit_mode == "fail":  # a real controller faults: the throw stops, nothing is released
                 return Rollout(parameters=p, cup_position=cup_position, reward=0.0, status="joint_limit",
-                               flags=flags, end_time=c.episode_duration, **torque), motion
+                               flags=flags, end_time=c.episode_duration, peak_torque_ratio=peak,
+                               saturated_time=saturated), motion
         if not arm.released:
             return Rollout(parameters=p, cup_position=cup_position, reward=0.0,
                            status="no_release" if status == "ok" else status, flags=flags,
-                           end_time=c.episode_duration, **torque), motion
+                           end_time=c.episode_duration, peak_torque_ratio=peak, saturated_time=saturated), motion
         ball = self.ball.run(arm.release_time, arm.position, arm.velocity, arm.angular_velocity,
                              cup_position, c.episode_duration)
         if ball.solver_failed:
@@ -248,8 +271,19 @@ class DrakeWamSimulator:
             status=status, success=success, delta=terms.delta, dist2_bottom=terms.dist2_bottom,
             dist2_mid=terms.dist2_mid, dist2_top=terms.dist2_top, bounces=ball.bounces,
             release_time=arm.release_time, release_position=arm.position, release_velocity=arm.velocity,
-            final_position=ball.final_position, end_time=ball.end_time, flags=flags, ball_trajectory=traj, **torque,
+            final_position=ball.final_position, end_time=ball.end_time, flags=flags, ball_trajectory=traj,
+            peak_torque_ratio=peak, saturated_time=saturated,
         ), motion
+
+
+def _vector3(x: Any) -> tuple[float, float, float]:
+    v = np.asarray(x, dtype=float)
+    return float(v[0]), float(v[1]), float(v[2])
+
+
+def _matrix3(r: Any) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
+    m = np.asarray(r, dtype=float)
+    return _vector3(m[0]), _vector3(m[1]), _vector3(m[2])
 
 
 def _as_stored_parameters(params: Any, n: int) -> np.ndarray:

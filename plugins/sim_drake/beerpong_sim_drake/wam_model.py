@@ -29,7 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["JOINT_NAMES", "LINKS", "JOINT_LOWER", "JOINT_UPPER", "TORQUE_LIMITS", "VELOCITY_LIMITS", "wam_urdf"]
+__all__ = ["JOINT_NAMES", "LINKS", "JOINT_LOWER", "JOINT_UPPER", "TORQUE_LIMITS", "VELOCITY_LIMITS", "wam_urdf",
+           "joint_frame", "opening_axis"]
 
 JOINT_NAMES = (
     "base_yaw",  # J1, vertical axis
@@ -91,6 +92,17 @@ def _quat_to_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
     ])
 
 
+def joint_frame(link: Link) -> tuple[np.ndarray, np.ndarray]:
+    """``(xyz (3,), rotation (3, 3))``: the frame of the link's joint in its parent link, as the URDF writes it."""
+    return np.asarray(link.origin_xyz, dtype=float), _quat_to_matrix(link.origin_quat)
+
+
+def opening_axis(tilt: float) -> np.ndarray:
+    """(3,) the holder's opening in the holder frame: its x (the palm's swing direction, world +y at q = 0)
+    tilted by ``tilt`` towards its -z (away from the palm's tool axis)."""
+    return np.array([np.cos(tilt), 0.0, -np.sin(tilt)])
+
+
 def _rpy(r: np.ndarray) -> str:
     """URDF roll-pitch-yaw (extrinsic x-y-z) of a rotation matrix."""
     pitch = math.asin(max(-1.0, min(1.0, -r[2, 0])))
@@ -145,7 +157,7 @@ def wam_urdf(holder_offset: float, holder_mass: float, ball_radius: float,
             continue
         j = k - 1
         name = JOINT_NAMES[j]
-        rot = _quat_to_matrix(link.origin_quat)
+        rot = joint_frame(link)[1]
         origin = f'<origin xyz="{link.origin_xyz[0]} {link.origin_xyz[1]} {link.origin_xyz[2]}"'
         if held and name in held:
             c, s_ = math.cos(held[name]), math.sin(held[name])
