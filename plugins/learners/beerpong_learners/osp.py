@@ -183,6 +183,7 @@ class OneStepPilco(BaseLearner):
     release_window: float = 0.02
     branch_models: bool = True
     warm_start_max: int = 400
+    exploit: bool = False
 
     def __post_init__(self) -> None:
         from beerpong_core.errors import ConfigError
@@ -212,11 +213,15 @@ class OneStepPilco(BaseLearner):
         if isinstance(self.warm_start_max, bool) or not isinstance(self.warm_start_max, int) or self.warm_start_max < 0:
             raise ConfigError(f"osp: warm_start_max must be an integer >= 0, got {self.warm_start_max!r}",
                               "use --set warm_start_max=400 (0 keeps every stored rollout)")
-        self._check_positive(trust_region=self.trust_region, b=self.b, n_starts=self.n_starts,
+        for key in ("trust_region", "length_scale_prior", "min_step"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{self.name}: {key} must be a number >= 0 (0 turns it off), got {value!r}",
+                                  f"use --set {key}=0 or a positive number")
+        self._check_positive(b=self.b, n_starts=self.n_starts,
                              start_var=self.start_var, max_distance=self.max_distance,
                              noise_min=self.noise_min, noise_max=self.noise_max, noise_ramp=self.noise_ramp,
-                             refit_every=self.refit_every, length_scale_prior=self.length_scale_prior,
-                             n_seeds=self.n_seeds, sqp_max_iter=self.sqp_max_iter)
+                             refit_every=self.refit_every, n_seeds=self.n_seeds, sqp_max_iter=self.sqp_max_iter)
 
     def _task_value(self, key: str, from_task, fallback: float) -> float:
         """A hyperparameter's value: as set, else the task's fact, else ``fallback`` (no task, or it does not say)."""
@@ -446,6 +451,17 @@ class OneStepPilco(BaseLearner):
             return self.theta_
         return self.X_[self._best_index(target)]
 
+    def exploited(self, target: float) -> np.ndarray | None:
+        """What ``exploit`` throws at the cup ``target``: of the safe successes there (the learner's own and a warm
+        start's), the one whose model target came nearest the cup's centre; None before any."""
+        rule = self.forward_target
+        wins = [r for r in (*self.prior_, *self.history_)
+                if r.success and r.safe and abs(float(r.cup_position[1]) - target) < 1e-9]
+        if not wins:
+            return None
+        miss = [abs(rule.value(r) - target) if rule.includes(r) else math.inf for r in wins]
+        return np.array(wins[int(np.argmin(miss))].parameters, dtype=float)
+
     def _best_index(self, target: float) -> int:
         """The row of ``X_`` that :meth:`best_for` returns (there must be data)."""
         miss = np.abs(self.y_ - target)  # (n,)
@@ -465,6 +481,11 @@ class OneStepPilco(BaseLearner):
 
     def _plan_next(self, cup_position: np.ndarray) -> np.ndarray:
         target = float(cup_position[1])
+        if self.exploit:
+            kept = self.exploited(target)
+            if kept is not None:
+                self.theta_ = kept
+                return self.theta_[None, :]
         if len(self.y_) == 0:  # nothing known yet: the initial guess
             return self.theta_[None, :]
         warm = self._from_model_file or bool(self.prior_)
@@ -486,8 +507,10 @@ class OneStepPilco(BaseLearner):
                 group_factor = log_factor(self.constraints_, aim)
                 group_model = model.for_start(int(row))
                 # the SQP box: the safe bounds, intersected with a trust region around the start's data point
-                low = np.maximum(self.low_, starts[0] - self.trust_region)
-                high = np.minimum(self.high_, starts[0] + self.trust_region)
+                low, high = self.low_, self.high_
+                if self.trust_region > 0:
+                    low = np.maximum(low, starts[0] - self.trust_region)
+                    high = np.minimum(high, starts[0] + self.trust_region)
                 candidates += plan(group_model, target, self.b, self.kappa, starts, (low, high),
                                    max_distance=self.max_distance, data=self.X_, log_scale=self.log_scale,
                                    log_factor=group_factor, max_var=self.max_sd**2 if self.max_sd > 0 else None,

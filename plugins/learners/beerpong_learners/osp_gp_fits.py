@@ -32,15 +32,15 @@ class GPFits:
 
     rng: np.random.Generator  # the learner's stream: each new GP draws its restarts' seed from it
     n_restarts: int
-    length_scale_prior: float  # median of the log-normal length-scale prior (standard deviations of the data)
+    length_scale_prior: float  # median of the log-normal length-scale prior (standard deviations of the data); 0: none
     cache: Any = None  # a FitCache, or None
     refit: bool = False  # this round re-optimises the hyperparameters
     noise_var: float = 0.0  # the learner's noise schedule now (m^2): the forward and first-contact models' noise
 
     def new(self, noise_var: float) -> GaussianProcess:
         """A GP with the learner's settings (log-normal length-scale prior, fixed noise, seeded)."""
-        return GaussianProcess(n_restarts=self.n_restarts, fixed_noise=noise_var,
-                               length_scale_prior=(math.log(self.length_scale_prior), 1.0),
+        prior = (math.log(self.length_scale_prior), 1.0) if self.length_scale_prior > 0 else None
+        return GaussianProcess(n_restarts=self.n_restarts, fixed_noise=noise_var, length_scale_prior=prior,
                                random_state=int(self.rng.integers(2**31)))
 
     def fit(self, gp: GaussianProcess | None, X: np.ndarray, y: np.ndarray, noise_var: float,

@@ -182,6 +182,10 @@ class PhysicsPilco(OneStepPilco):
         if not self.physics_:
             return super()._plan_next(cup_position)
         target = float(cup_position[1])
+        kept = self.exploited(target) if self.exploit else None
+        if kept is not None:
+            self.theta_ = kept
+            return self.theta_[None, :]
         model = self._physics
         model.aim(float(cup_position[2]) + self.rim_height_)
         self._fit()
@@ -189,8 +193,10 @@ class PhysicsPilco(OneStepPilco):
         factor = log_factor(self.constraints_, aim)
         candidates: list[Candidate] = []
         for start in self._physics_starts(target):
-            low = np.maximum(self.low_, start - self.trust_region)
-            high = np.minimum(self.high_, start + self.trust_region)
+            low, high = self.low_, self.high_
+            if self.trust_region > 0:
+                low = np.maximum(low, start - self.trust_region)
+                high = np.minimum(high, start + self.trust_region)
             candidates += plan(model, target, self.b, self.kappa, start[None, :], (low, high), max_distance=None,
                                log_scale=self.log_scale, log_factor=factor,
                                max_var=self.max_sd**2 if self.max_sd > 0 else None,
