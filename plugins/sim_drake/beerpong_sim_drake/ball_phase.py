@@ -108,6 +108,7 @@ class BallPhase:
             CollisionFilterDeclaration().ExcludeWithin(GeometrySet([*self._geometry_body, self._ball_geometry])))
         drag = (0.5 * config.air_density * config.drag_coefficient * math.pi * config.ball_radius**2
                 if config.air_drag else 0.0)
+        self._drag_per_mass = drag / config.ball_mass  # 1/m: the drag's deceleration is this times |v| v
         self.contact = builder.AddSystem(BallContactForce(plant, self.ball, self._materials, config.ball_radius,
                                                           config.stiction_tolerance, drag))
         builder.Connect(plant.get_state_output_port(), self.contact.state_input())
@@ -373,7 +374,11 @@ class BallPhase:
         p = states[pos_rows].T  # (m, 3)
         v = states[vel_rows].T
         dt = np.diff(times)
-        residual = np.linalg.norm(np.diff(v, axis=0) - dt[:, None] * GRAVITY, axis=1)  # (m - 1,)
+        dv = np.diff(v, axis=0) - dt[:, None] * GRAVITY  # (m - 1, 3): the velocity change gravity does not explain
+        if self._drag_per_mass > 0:  # ... nor the air's drag, at the step's mean velocity (its error: O(dt^2))
+            v_mean = 0.5 * (v[1:] + v[:-1])
+            dv += dt[:, None] * self._drag_per_mass * np.linalg.norm(v_mean, axis=1)[:, None] * v_mean
+        residual = np.linalg.norm(dv, axis=1)  # (m - 1,)
         contact = (residual > CONTACT_DV) & (residual > CONTACT_ACCEL * dt)
         runs: list[tuple[int, int]] = []
         for k in np.flatnonzero(contact):

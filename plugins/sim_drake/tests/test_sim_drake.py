@@ -625,6 +625,34 @@ def test_air_drag_decelerates_the_ball_as_configured(drake_sim, drag_sim):
     assert free.positions[-1, 1] == pytest.approx(4.3 * free.times[-1], abs=1e-9)  # no drag: a parabola
 
 
+def test_with_air_drag_a_flight_is_no_contact_and_a_throw_scores(drake_sim, drag_sim):
+    """Drag above ~2.8 m/s decelerates the ball by more than the contact detector's 1 m/s^2: a fast flight was read as a
+    contact at the release instant and every throw scored 0.  The detector subtracts the drag it knows."""
+    start, v0 = np.array([0.0, 0.0, 2.5]), np.array([0.0, 8.0, 2.0])  # drag ~0.9 g: well above the threshold
+    ball = drag_sim.ball.run(0.0, start, v0, np.zeros(3), drag_sim.cup_position(CUP), 0.3)
+    assert not ball.bounces  # 0.3 s of free flight, 2.5 m above anything
+    cup = drag_sim.cup_position(CUP)
+    rollouts = [drag_sim.simulate(drag_sim.initial_parameters(np.random.default_rng(s)), cup) for s in range(4)]
+    for r in rollouts:
+        assert r.status == "ok" and len(r.bounces) >= 2 and r.bounces[0].body == "table"
+        assert r.bounces[0].time > r.release_time + 0.3  # the first contact is the table's, not the release
+        assert r.reward > 0
+    # drag slows the ball: each first bounce comes earlier and nearer than without it
+    for s, r in enumerate(rollouts):
+        free = drake_sim.simulate(drake_sim.initial_parameters(np.random.default_rng(s)), cup)
+        assert r.bounces[0].time < free.bounces[0].time and r.bounces[0].position[1] < free.bounces[0].position[1]
+
+
+@pytest.mark.slow
+def test_a_learning_run_with_air_drag_succeeds():
+    from beerpong_core.experiment import Experiment
+
+    exp = Experiment(learner="osp", scenario="static", cup=2.8, seed=0, rollouts=30,
+                     simulator_settings={"air_drag": True}).build()
+    result = exp.run()
+    assert any(r.success and r.safe for r in result.rollouts)  # rollout 13 here (docs/results.md)
+
+
 def test_the_arm_has_the_documented_lengths(drake_sim):
     """Shoulder axis 0.346 m below the (hanging) base, then 0.55 + 0.3 + 0.0609 m (DH d3, d5, d7) to the palm."""
     arm = drake_sim.arm
