@@ -1,4 +1,5 @@
-"""``bp plugins``: every registered simulator, learner and scenario; ``--details``; ``--check`` (the kit)."""
+"""``bp plugins``: every registered simulator, learner and scenario; ``--details``; ``--check`` (the kit);
+``bp plugins new`` (a plugin distribution from the template)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ def _registry():
     return get_registry()
 
 
-@click.command("plugins")
+@click.group("plugins", invoke_without_command=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the list (or the check results) as JSON.")
 @click.option("--details", is_flag=True,
               help="Also list each learner's hyperparameters, capabilities and batch size, "
@@ -27,7 +28,8 @@ def _registry():
 @click.option("--check", "run_checks", is_flag=True,
               help="Run the conformance checks (beerpong_core.testing) on every installed plugin; exit 1 if one fails.")
 @click.option("--only", multiple=True, metavar="NAME", help="With --check: only the plugins of this name (repeatable).")
-def plugins_cmd(as_json: bool, details: bool, run_checks: bool, only: tuple[str, ...]) -> None:
+@click.pass_context
+def plugins_cmd(ctx: click.Context, as_json: bool, details: bool, run_checks: bool, only: tuple[str, ...]) -> None:
     """List every registered simulator, learner and scenario, with its distribution and version.
 
     \b
@@ -36,7 +38,13 @@ def plugins_cmd(as_json: bool, details: bool, run_checks: bool, only: tuple[str,
       bp plugins --details          what --set and --scenario-set accept
       bp plugins --check            the conformance checks, a line per check
       bp plugins --check --only osp the checks of one plugin
+      bp plugins new hill-climb --kind learner   a new plugin distribution to edit
     """
+    if ctx.invoked_subcommand is not None:
+        if as_json or details or run_checks or only:
+            raise ConfigError(f"--json, --details, --check and --only belong to bp plugins, not to "
+                              f"bp plugins {ctx.invoked_subcommand}", "give them without the subcommand")
+        return
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         reg = _registry()
@@ -210,3 +218,27 @@ def _run_plugin_checks(reg, as_json: bool, only: set[str]) -> None:
         for plugin, err in reg.broken:
             click.echo(f"broken plugin {plugin!r}: {err}", err=True)
         raise SystemExit(1)
+
+
+@plugins_cmd.command("new")
+@click.argument("name")
+@click.option("--kind", type=click.Choice(["learner", "scenario", "simulator"]), required=True,
+              help="What the plugin registers.")
+@click.option("--dir", "directory", type=click.Path(file_okay=False), default=".", show_default=True,
+              help="Where to write the distribution's directory beerpong-NAME/.")
+def new_cmd(name: str, kind: str, directory: str) -> None:
+    """Write beerpong-NAME/, a plugin distribution of one learner, scenario or simulator, ready to install.
+
+    It holds a pyproject.toml with the entry point, a small working plugin to edit, a README, tests that run the
+    conformance kit and a CI example.  Installed as it is (pip install -e beerpong-NAME), bp plugins lists it,
+    bp plugins --check passes and bp learn runs it.
+
+    \b
+    Examples:
+      bp plugins new hill-climb --kind learner
+      bp plugins new alternating --kind scenario --dir ~/src
+    """
+    from ..plugin_template import write_plugin
+
+    root = write_plugin(name, kind, directory)
+    click.echo(f"wrote {root}/: pip install -e {root} && bp plugins --check --only {name}")
