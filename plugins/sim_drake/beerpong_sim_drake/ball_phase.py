@@ -36,7 +36,8 @@ follows at least 2 ms of flight is one bounce, timed and placed at its first
 contact step, and named by the geometry the ball touches at the first of its
 steps where it touches one (a ball settling on the liquid makes hops of a few
 micrometres that merge into one run: its middle step may be in the air).
-With ``air_drag`` the flight is no parabola, and Drake integrates all of it.
+With ``air_drag`` the flight is no parabola, Drake integrates all of it, and
+the drag's own deceleration at each step is subtracted before the test.
 """
 
 from __future__ import annotations

@@ -14,8 +14,11 @@ How the two-phase design stays faithful to one simulation of everything:
   artefact we exclude by design).  The arm's motion after release cannot
   change the outcome, so it is not simulated.
 * The ball phase is a continuous plant (error-controlled RK3, max step
-  1 ms), which gives correct Hunt-Crossley bounces; a discrete plant at 1 ms
-  does not.  It stops once the outcome is decided (ball resting in the cup,
+  1 ms) with the project's own linear spring-dashpot contact law, whose
+  restitution is the configured one at every impact speed (``ball_phase``
+  and ``contact.py``: not Drake's Hunt-Crossley point contact), and the
+  flights and the table's and floor's impacts in closed form; a discrete
+  plant at 1 ms loses most of the bounce energy.  It stops once the outcome is decided (ball resting in the cup,
   at rest on the table, or fallen off the table) and only after the reward
   window of the second bounce has passed, so the reward equals the reward of
   the full 2 s run.
