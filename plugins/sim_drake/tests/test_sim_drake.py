@@ -649,7 +649,7 @@ def test_a_learning_run_with_air_drag_succeeds():
 
     exp = Experiment(learner="osp", scenario="static", cup=2.8, seed=0, rollouts=30,
                      simulator_settings={"air_drag": True}).build()
-    result = exp.run()
+    result = exp.run(until=lambda res: any(r.success and r.safe for r in res.rollouts))  # stop at the first
     assert any(r.success and r.safe for r in result.rollouts)  # rollout 13 here (docs/results.md)
 
 
