@@ -124,6 +124,11 @@ def nearest_stored_throw(rollouts: Sequence[Rollout], cup_position: np.ndarray, 
     return min(table, key=lambda r: abs(r.d2 - float(cup[1])))
 
 
+def _finite_number(value: Any) -> bool:
+    """A real, finite number (not a bool): what a numeric hyperparameter's value must be."""
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and bool(np.isfinite(value))
+
+
 def policy_parameters(learner: Any, n_params: int) -> np.ndarray | None:
     """(n_params,): the learner's own policy now, ``theta_`` (its mean, or its last plan), thrown without
     exploration noise; None for a learner that keeps no ``theta_`` of the policy's shape."""
@@ -158,9 +163,15 @@ class BaseLearner:
 
     def _check_positive(self, **values: float) -> None:
         for k, v in values.items():
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            if not (_finite_number(v) and v > 0):
                 raise ConfigError(f"{self.name}: hyperparameter {k} must be a positive number, got {v!r}",
                                   f"set {k} to a positive number (--set {k}=...)")
+
+    def _check_non_negative(self, **values: float) -> None:
+        for k, v in values.items():
+            if not (_finite_number(v) and v >= 0):
+                raise ConfigError(f"{self.name}: hyperparameter {k} must be a number >= 0, got {v!r}",
+                                  f"set {k} to 0 or a positive number (--set {k}=...)")
 
     # --------------------------------------------------------------- life cycle
     def setup(self, n_params: int, bounds: tuple[np.ndarray, np.ndarray], initial: np.ndarray, seed: int,

@@ -26,7 +26,7 @@ from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["check_settings", "parse_settings", "type_name"]
+__all__ = ["check_settings", "parse_settings", "setting_text", "type_name"]
 
 
 def type_name(kind: Any) -> str:
@@ -43,6 +43,16 @@ def _is_union(kind: Any) -> bool:
 
 
 _EXAMPLES = {int: "10", float: "0.5", bool: "true", str: "VALUE"}
+
+
+def setting_text(value: Any) -> str:
+    """A setting's value as ``--set KEY=VALUE`` takes it (the inverse of the parsing below): JSON for lists and
+    objects, ``none`` for None, ``true``/``false`` for booleans."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return json.dumps(value) if isinstance(value, (list, tuple, dict)) else str(value)
 
 
 def _parse_value(key: str, text: str, kind: Any, option: str) -> Any:

@@ -145,15 +145,9 @@ class RunSpec:
 
     def command_line(self) -> str:
         """The ``bp learn`` command that runs this spec (without ``--out``)."""
-        import json
         import shlex
 
-        def text(value: Any) -> str:
-            if value is None:
-                return "none"
-            if isinstance(value, bool):
-                return "true" if value else "false"
-            return json.dumps(value) if isinstance(value, (list, tuple, dict)) else str(value)
+        from .settings import setting_text as text
 
         words = ["bp", "learn", "--plugin", self.learner]
         words += [w for k, v in self.learner_settings.items() for w in ("--set", f"{k}={text(v)}")]

@@ -159,6 +159,8 @@ def _batch_size_text(size: int | None, set_by: list[str]) -> str:
 
 
 def _detail_lines(row: dict[str, Any]) -> list[str]:
+    from ..settings import setting_text
+
     if row.get("error"):
         return [f"cannot import: {row['error']}"]
     lines = []
@@ -169,18 +171,9 @@ def _detail_lines(row: dict[str, Any]) -> list[str]:
     if "options" in row:
         defaults = row.get("option_defaults", {})
         option = "--scenario-set" if row["kind"] == "scenario" else "--sim-set"
-        lines += [f"{option} {k}={_shown(defaults[k]) if k in defaults else '...'}  ({t})"
+        lines += [f"{option} {k}={setting_text(defaults[k]) if k in defaults else '...'}  ({t})"
                   for k, t in row["options"].items()] or ["no options"]
     return lines
-
-
-def _shown(value: Any) -> str:
-    """A default as the command line takes it (JSON for lists and objects, none for None)."""
-    if value is None:
-        return "none"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return json.dumps(value) if isinstance(value, (list, tuple, dict)) else str(value)
 
 
 def _run_plugin_checks(reg, as_json: bool, only: set[str]) -> None:

@@ -213,11 +213,9 @@ class OneStepPilco(BaseLearner):
         if isinstance(self.warm_start_max, bool) or not isinstance(self.warm_start_max, int) or self.warm_start_max < 0:
             raise ConfigError(f"osp: warm_start_max must be an integer >= 0, got {self.warm_start_max!r}",
                               "use --set warm_start_max=400 (0 keeps every stored rollout)")
-        for key in ("trust_region", "length_scale_prior", "min_step"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"{self.name}: {key} must be a number >= 0 (0 turns it off), got {value!r}",
-                                  f"use --set {key}=0 or a positive number")
+        # 0 turns these off
+        self._check_non_negative(trust_region=self.trust_region, length_scale_prior=self.length_scale_prior,
+                                 min_step=self.min_step)
         self._check_positive(b=self.b, n_starts=self.n_starts,
                              start_var=self.start_var, max_distance=self.max_distance,
                              noise_min=self.noise_min, noise_max=self.noise_max, noise_ramp=self.noise_ramp,

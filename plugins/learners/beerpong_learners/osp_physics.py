@@ -115,10 +115,8 @@ class PhysicsPilco(OneStepPilco):
             raise ConfigError(f"osp-physics: release_delay must be in [-1, 1] control steps, "
                               f"got {self.release_delay!r}",
                               "use --set release_delay=0")
-        for key in ("friction_prior", "release_slope_min", "release_clearance"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"osp-physics: {key} must be >= 0, got {value!r}", f"use --set {key}=...")
+        self._check_non_negative(friction_prior=self.friction_prior, release_slope_min=self.release_slope_min,
+                                 release_clearance=self.release_clearance)
         self._check_positive(restitution_prior_sd=self.restitution_prior_sd, friction_prior_sd=self.friction_prior_sd,
                              inertia_factor=self.inertia_factor, bounce_noise=self.bounce_noise,
                              residual_sd=self.residual_sd, residual_length=self.residual_length,
