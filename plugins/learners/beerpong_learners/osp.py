@@ -474,16 +474,15 @@ class OneStepPilco(BaseLearner):
 
     # ----------------------------------------------------------------- ask/tell
     def _propose(self, cup_position: np.ndarray) -> np.ndarray:
+        kept = self.exploited(float(cup_position[1])) if self.exploit else None
+        if kept is not None:  # exploit: a success at this cup again, no planning
+            self.theta_ = kept
+            return self.theta_[None, :]
         with single_blas_thread():  # small matrices: one BLAS thread is faster (gp.single_blas_thread)
             return self._plan_next(cup_position)
 
     def _plan_next(self, cup_position: np.ndarray) -> np.ndarray:
         target = float(cup_position[1])
-        if self.exploit:
-            kept = self.exploited(target)
-            if kept is not None:
-                self.theta_ = kept
-                return self.theta_[None, :]
         if len(self.y_) == 0:  # nothing known yet: the initial guess
             return self.theta_[None, :]
         warm = self._from_model_file or bool(self.prior_)

@@ -180,10 +180,6 @@ class PhysicsPilco(OneStepPilco):
         if not self.physics_:
             return super()._plan_next(cup_position)
         target = float(cup_position[1])
-        kept = self.exploited(target) if self.exploit else None
-        if kept is not None:
-            self.theta_ = kept
-            return self.theta_[None, :]
         model = self._physics
         model.aim(float(cup_position[2]) + self.rim_height_)
         self._fit()
