@@ -131,13 +131,15 @@ def cli() -> None:
 
 def _add_commands() -> None:
     from .bench import bench_group
+    from .dashboard import dashboard_cmd
     from .learn import learn_cmd, rerun_cmd
     from .plugins import plugins_cmd
     from .store import store_group
     from .throw import throw_cmd
     from .views import plot_cmd, replay_cmd
 
-    for command in (plugins_cmd, throw_cmd, learn_cmd, rerun_cmd, store_group, bench_group, replay_cmd, plot_cmd):
+    for command in (plugins_cmd, throw_cmd, learn_cmd, rerun_cmd, store_group, bench_group, replay_cmd, plot_cmd,
+                    dashboard_cmd):
         cli.add_command(command)
 
 

@@ -114,6 +114,7 @@ class StoreReader:
 
     def __init__(self, file: h5py.File, path: Path, schema_version: int) -> None:
         self.recovered = False  # open_store recovered the file (a writer killed while adding a run) first
+        self.being_written = False  # a writer held the file's lock when open_store opened it
         self._file: h5py.File | None = file
         self.path = path
         self.schema_version = schema_version
@@ -457,7 +458,7 @@ def _reader(f: h5py.File, p: Path) -> StoreReader:
         raise
 
 
-def open_store(path: str | os.PathLike[str], *, wait: float = 5.0) -> StoreReader:
+def open_store(path: str | os.PathLike[str], *, wait: float = 5.0, recover: bool = True) -> StoreReader:
     """Open the store at ``path`` for reading, once it is checked to be what the writer writes.
 
     Opens in SWMR read mode while a writer holds the file (so it can read
@@ -472,7 +473,8 @@ def open_store(path: str | os.PathLike[str], *, wait: float = 5.0) -> StoreReade
     adding a run (HDF5's consistency flags set outside SWMR mode) is
     recovered first when no process holds its writer lock, as the next
     writer would (:func:`repair`; the reader's ``recovered`` says so); a
-    file this process may not write stays an error naming the repair.
+    file this process may not write stays an error naming the repair.  With ``recover=False`` (a reader that
+    must never write, such as ``bp dashboard``) such a file is that error too.
     """
     p = _existing_file(path)
     _require_hdf5(p)
@@ -481,7 +483,7 @@ def open_store(path: str | os.PathLike[str], *, wait: float = 5.0) -> StoreReade
     try:
         f = _open_for_read(p, wait)
     except StoreError:
-        if _WriterLock.held_elsewhere(p) or not os.access(p, os.W_OK) or _opens_plainly(p):
+        if not recover or _WriterLock.held_elsewhere(p) or not os.access(p, os.W_OK) or _opens_plainly(p):
             raise
         try:
             recovered = repair(p)
@@ -492,4 +494,5 @@ def open_store(path: str | os.PathLike[str], *, wait: float = 5.0) -> StoreReade
         f = _open_for_read(p, wait)
     reader = _reader(f, p)
     reader.recovered = recovered
+    reader.being_written = _WriterLock.held_elsewhere(p)
     return reader
