@@ -23,7 +23,7 @@ import numpy as np
 from .rollout import Rollout
 from .task import Task
 
-__all__ = ["learning_curve", "save", "side_view", "to_rgb_array"]
+__all__ = ["draw_scene", "learning_curve", "save", "side_view", "to_rgb_array"]
 
 
 def _pyplot():
@@ -69,8 +69,25 @@ def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = No
             if not many:
                 ax.annotate(f"{k + 1}", (b.position[axis], b.position[2]), textcoords="offset points", xytext=(0, 6),
                             ha="center", fontsize=8, color="tab:blue")
+    ys.extend(draw_scene(ax, task, [r.cup_position for r in rollouts] + [np.asarray(c, dtype=float) for c in cups]))
+    _finish_axes(ax, task, ys, title=title, legend=labels is not None)
+    if many:
+        bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.9, pad=0.01)
+        bar.set_label("rollout (order in the run)" if order is not None else "rollout (order)", fontsize=9)
+        bar.ax.tick_params(labelsize=8)
+        bar.ax.yaxis.get_major_locator().set_params(integer=True)
+    return fig
+
+
+def draw_scene(ax, task: Task, cup_positions: Sequence[np.ndarray]) -> list[float]:
+    """The table and a cup at each of ``cup_positions`` ((3,) each; one cup per distance) on ``ax``.
+
+    Returns the distances (``y``) they span, for the axis limits.
+    """
+    axis = task.distance_axis
+    ys: list[float] = []
     standing: dict[float, float] = {}  # cup distance (rounded) -> its inner bottom's height
-    for position in [r.cup_position for r in rollouts] + [np.asarray(c, dtype=float) for c in cups]:
+    for position in cup_positions:
         standing.setdefault(round(float(position[axis]), 4), float(position[2]))
     for cup_y, z0 in sorted(standing.items()):
         _draw_cup(ax, task, cup_y, z0)
@@ -80,6 +97,11 @@ def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = No
         ax.fill_between([near, far], task.table_height - 0.04, task.table_height, color="#8c5a33", alpha=0.8,
                         lw=0, label="table")
         ys.extend([near, far])
+    return ys
+
+
+def _finish_axes(ax, task: Task, ys: Sequence[float], *, title: str | None, legend: bool) -> None:
+    """The side view's labels, equal scales, grid, ``y`` limits around ``ys``, title and legend."""
     ax.set_xlabel("distance from the robot, y (m)")
     ax.set_ylabel("height, z (m)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -88,14 +110,8 @@ def side_view(rollouts: Sequence[Rollout], task: Task, *, title: str | None = No
         ax.set_xlim(min(ys) - 0.2, max(ys) + 0.2)
     if title:
         ax.set_title(title, fontsize=10)
-    if labels is not None or task.table_y is not None:
+    if legend or task.table_y is not None:
         ax.legend(loc="upper right", fontsize=8)
-    if many:
-        bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.9, pad=0.01)
-        bar.set_label("rollout (order in the run)" if order is not None else "rollout (order)", fontsize=9)
-        bar.ax.tick_params(labelsize=8)
-        bar.ax.yaxis.get_major_locator().set_params(integer=True)
-    return fig
 
 
 def _draw_cup(ax, task: Task, cup_y: float, z0: float) -> None:

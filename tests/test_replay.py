@@ -148,6 +148,87 @@ def test_replay_html_is_self_contained_and_renders_in_chromium(tmp_path):
     assert red.sum() > 10, "no cup in the screenshot"
 
 
+def _gif_frames(path: Path) -> tuple[list[np.ndarray], list[int]]:
+    """The GIF's frames, (h, w, 3) uint8 each, and their delays (ms), read back with Pillow."""
+    from PIL import Image, ImageSequence
+
+    assert path.read_bytes()[:6] == b"GIF89a"
+    with Image.open(path) as gif:
+        frames = [(np.asarray(f.convert("RGB")), int(f.info["duration"])) for f in ImageSequence.Iterator(gif)]
+    return [f for f, _ in frames], [d for _, d in frames]
+
+
+def _ball_centre(frame: np.ndarray) -> np.ndarray:
+    """(2,) the mean (column, row) of the pixels in the ball's colour (matplotlib's tab:purple, 148, 103, 189)."""
+    from beerpong_core.animation import BALL_COLOUR
+
+    assert BALL_COLOUR == "tab:purple"
+    near = np.abs(frame.astype(int) - (148, 103, 189)).max(axis=-1) < 30  # (h, w)
+    assert near.sum() > 15, "no ball in the frame"
+    rows, cols = np.nonzero(near)
+    return np.array([cols.mean(), rows.mean()])
+
+
+def test_replay_gif_animates_the_side_view(tmp_path):
+    """The store's best throw as a GIF: the path grows, the ball moves from the release to the cup, every frame
+    differs (the clock runs), 1/25 s a frame and the last held a second more; small."""
+    out = tmp_path / "throw.gif"
+    result = bp("replay", RUN42, "--gif", out)
+    assert result.exit_code == 0, result.output
+    assert f"wrote         {out}" in result.output
+    frames, delays = _gif_frames(out)
+    assert len(frames) > 10  # the flight from release (0.26 s) to its end (1.63 s): 36 frames at 25 fps
+    assert len({f.tobytes() for f in frames}) == len(frames)  # every frame differs from every other
+    assert delays[:-1] == [40] * (len(frames) - 1) and delays[-1] == 1040
+    assert frames[0].shape[:2] == (324, 720)
+    start, end = _ball_centre(frames[0]), _ball_centre(frames[-1])
+    assert end[0] - start[0] > 200  # from the release (y 0.8 m) to the cup (y 2.35 m): to the right
+    assert end[1] > start[1] + 50  # and down: from 1.42 m to the cup's floor (0.86 m), rows counted downwards
+    orange = [((f[..., 0] > 230) & (f[..., 1] > 100) & (f[..., 1] < 160) & (f[..., 2] < 60)).sum() for f in frames]
+    assert orange[0] < orange[len(frames) // 2] < orange[-1]  # the path grows
+    assert np.array_equal(frames[0][:20], frames[-1][:20])  # the title: what does not move stays put
+    assert out.stat().st_size < 100_000  # one palette of 64 colours: about 35 KB
+    slower = tmp_path / "slower.gif"
+    assert bp("replay", RUN42, "--gif", slower, "--fps", 10).exit_code == 0
+    frames, delays = _gif_frames(slower)
+    assert len(frames) == 15 and delays[:-1] == [100] * 14  # 0.26 s, 0.36 s, ..., 1.56 s and the end, 1.63 s
+
+
+def test_replay_gif_and_mp4_user_errors(tmp_path):
+    assert_user_error(bp("replay", RUN42, "--gif", tmp_path / "throw.avi"), "--gif", ".gif or .mp4")
+    assert_user_error(bp("replay", RUN42, "--gif", tmp_path / "throw"), "a name ending .gif")
+    assert_user_error(bp("replay", RUN42, "--fps", 10), "--fps goes with --gif")
+    assert_user_error(bp("replay", RUN42, "--gif", tmp_path / "t.gif", "--fps", 51), "--fps")
+    mp4 = tmp_path / "throw.mp4"
+    if shutil.which("ffmpeg") is None:
+        assert_user_error(bp("replay", RUN42, "--gif", mp4), "ffmpeg", "install ffmpeg", "write a .gif")
+        assert not mp4.exists()
+    else:
+        result = bp("replay", RUN42, "--gif", mp4, "--fps", 10)
+        assert result.exit_code == 0, result.output
+        assert mp4.read_bytes()[4:8] == b"ftyp" and mp4.stat().st_size > 1000
+
+
+def test_an_animation_of_a_throw_without_a_flight_is_a_user_error(tmp_path):
+    from beerpong_core.animation import save_throw_animation
+    from beerpong_core.errors import ConfigError
+    from beerpong_core.task import Task
+
+    held = Rollout(parameters=np.zeros(15), cup_position=[0, 2.0, 0.8], reward=0.0, status="no_release")
+    task = Task(n_params=15, parameter_names=tuple(f"p{i}" for i in range(15)), bounds=(-np.ones(15), np.ones(15)),
+                cup_range=(2.0, 3.7), default_cup=2.5)
+    with pytest.raises(ConfigError, match="no ball flight to animate"):
+        save_throw_animation(held, task, tmp_path / "held.gif")
+    assert not (tmp_path / "held.gif").exists()
+
+
+def test_animation_frame_times_end_at_the_flights_end():
+    from beerpong_core.animation import frame_times
+
+    assert frame_times(0.26, 1.63, 10).round(6).tolist() == [round(0.26 + k / 10, 6) for k in range(14)] + [1.63]
+    assert frame_times(0.0, 1.0, 25).tolist() == (np.arange(26) / 25).tolist()  # the end falls on a frame
+
+
 @pytest.mark.shipped_data
 def test_replay_params_file_from_store_best(tmp_path):
     best = bp("store", "best", RUN42, "--cup", 2.7)

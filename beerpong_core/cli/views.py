@@ -4,8 +4,9 @@
 file) with the simulator its run was recorded with, says whether the result
 equals the stored record, and draws it: ``--html`` a self-contained 3-D
 animation (for simulators with ``animation_html``, the Drake one: Meshcat),
-``--png`` a side view.  ``bp plot`` draws a run's learning curve, or
-(``--throws``) its throws.
+``--png`` a side view, ``--gif`` the side view animated (a GIF, or an MP4
+where ffmpeg is installed: :mod:`beerpong_core.animation`).  ``bp plot``
+draws a run's learning curve, or (``--throws``) its throws.
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import json
 from pathlib import Path
 
 import click
+from click.core import ParameterSource
 
+from ..animation import DEFAULT_FPS, MAX_FPS
 from ..comparison import DEFAULT_TOLERANCE, compare
 from ..errors import ConfigError
 from .options import SIM_SET_HELP
@@ -39,13 +42,18 @@ __all__ = ["replay_cmd", "plot_cmd"]
               help="Write a self-contained 3-D animation (opens offline in a browser).")
 @click.option("--png", "png_out", type=click.Path(dir_okay=False), default=None,
               help="Write a side view (y-z) of the ball's path, the table, the cup and every bounce.")
+@click.option("--gif", "gif_out", type=click.Path(dir_okay=False), default=None,
+              help="Write the side view animated: a GIF (OUT.gif), or an MP4 (OUT.mp4) where ffmpeg is installed.")
+@click.option("--fps", type=click.IntRange(1, MAX_FPS), default=DEFAULT_FPS, show_default=True,
+              help="With --gif: frames per second of simulated time (the animation plays in real time; "
+                   "a GIF plays 25 and 50 exactly, another rate rounded to 1/100 s a frame).")
 @click.option("--tolerance", type=click.FloatRange(min=0.0), default=DEFAULT_TOLERANCE, show_default=True,
               help="Numbers within this of the stored ones (absolute up to 1, relative above) count as the same; "
                    "the outcome (status, success, bounces) must be identical.")
 @click.option("--json", "as_json", is_flag=True, help="Print the re-simulated record and the comparison as JSON.")
 def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: bool, params_file: str | None,
                cup: float | None, sim_name: str, sim_settings: tuple[str, ...], html_out: str | None,
-               png_out: str | None, tolerance: float, as_json: bool) -> None:
+               png_out: str | None, gif_out: str | None, fps: int, tolerance: float, as_json: bool) -> None:
     """Re-simulate one throw, compare it with the stored rollout, and draw it.
 
     On the machine that recorded the store the replay is the same bit for bit; on another machine the last bits
@@ -56,6 +64,7 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
     Examples:
       bp replay bp-runs/osp.h5 --html throw.html          the store's best throw, animated
       bp replay datasets/run42.h5 --run 2 --rollout 45 --png throw.png
+      bp replay datasets/run42.h5 --gif throw.gif         the side view animated, for slides
       bp replay --params best.json --html throw.html      parameters from bp store best
     """
     from ..experiment import build_simulator
@@ -64,6 +73,12 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
 
     if png_out is not None:
         _check_figure_name(png_out, "--png")
+    if gif_out is not None:
+        from ..animation import check_animation_name
+
+        check_animation_name(gif_out, "--gif")
+    elif click.get_current_context().get_parameter_source("fps") is not ParameterSource.DEFAULT:
+        raise ConfigError("--fps goes with --gif", "add --gif OUT.gif, or drop --fps")
     stored = None
     if store is not None:
         if params_file is not None:
@@ -106,6 +121,14 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
     if stored is not None and cup is None:
         comparison = compare(stored, rollout, tolerance)
     written = []
+    title = (f"{source}\nreward {rollout.reward:.3f}, d2 {rollout.d2:.3f} m, cup {cup_distance:g} m, "
+             f"{len(rollout.bounces)} bounces, {'success' if rollout.success else 'no success'}")
+    if gif_out is not None:  # first: a throw without a flight to animate is an error before anything is written
+        from ..animation import save_throw_animation
+        from ..task import task_of
+
+        save_throw_animation(rollout, task_of(sim), gif_out, fps=fps, title=title)
+        written.append(gif_out)
     if html is not None:
         assert html_out is not None  # the animation is drawn for --html only
         Path(html_out).parent.mkdir(parents=True, exist_ok=True)
@@ -115,8 +138,6 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
         from .. import plots
         from ..task import task_of
 
-        title = (f"{source}\nreward {rollout.reward:.3f}, d2 {rollout.d2:.3f} m, cup {cup_distance:g} m, "
-                 f"{len(rollout.bounces)} bounces, {'success' if rollout.success else 'no success'}")
         plots.save(plots.side_view([rollout], task_of(sim), title=title), png_out)
         written.append(png_out)
     if as_json:
@@ -140,7 +161,8 @@ def replay_cmd(store: str | None, run_id: str | None, row: int | None, best: boo
     for path in written:
         click.echo(f"wrote         {path}")
     if not written:
-        click.echo("(--html FILE for an animation, --png FILE for a side view)", err=True)
+        click.echo("(--html FILE for a 3-D animation, --png FILE for a side view, --gif FILE for it animated)",
+                   err=True)
 
 
 #: What a figure may be written as (matplotlib's formats that need nothing more than matplotlib itself).
