@@ -117,10 +117,16 @@ def side_view(detail: Mapping[str, Any], scene: Mapping[str, Any] | None = None)
                            "line": {"color": "#d62728", "dash": "dash"}})
     how = ("stored trajectories" if detail.get("trajectories") else
            "flights through the stored events: parabolas between release and bounces")
+    ys_all = [y for r in rows for y in r["path"][0]] + [r["cup"] for r in detail["rollouts"]]
+    if scene.get("table_y"):
+        ys_all.extend(scene["table_y"])
+    xaxis: dict[str, Any] = {"title": {"text": "distance from the robot, y (m)"}, "zeroline": False}
+    if ys_all:
+        xaxis["range"] = [min(ys_all) - 0.2, max(ys_all) + 0.2]
     return {"data": data, "layout": _layout(f"side view of the last {len(rows)} throws ({how})",
                                              "distance from the robot, y (m)", "height, z (m)",
-                                             shapes=shapes, yaxis={"title": {"text": "height, z (m)"},
-                                                                   "scaleanchor": "x"})}
+                                             shapes=shapes, xaxis=xaxis,
+                                             yaxis={"title": {"text": "height, z (m)"}, "zeroline": False})}
 
 
 def comparison(groups: Mapping[str, Mapping[str, Any]], *, log_x: bool = True) -> dict[str, Any]:
@@ -144,7 +150,7 @@ def comparison(groups: Mapping[str, Mapping[str, Any]], *, log_x: bool = True) -
                      "hovertemplate": f"{name}<br>rollout %{{x}}<br>runs succeeded by then %{{y:.0%}}<extra></extra>"})
     layout = _layout("runs compared: median reward (band: 25-75 %) and runs that have succeeded by rollout k",
                      "rollouts", "reward",
-                     xaxis={"title": {"text": "rollouts"}, "type": "log" if log_x else "linear"},
+                     xaxis={"title": {"text": "rollouts"}, "type": "log" if log_x else "linear", "anchor": "y2"},
                      yaxis={"title": {"text": "reward (median, band 25-75 %)"}, "range": [-0.02, 1.02],
                             "domain": [0.42, 1.0]},
                      yaxis2={"title": {"text": "succeeded by k"}, "range": [-0.02, 1.02], "domain": [0.0, 0.33]})
