@@ -3,8 +3,8 @@
 beerpong finds plugins through the ``beerpong`` entry-point group.  A plugin
 is a module (named by its entry point) holding functions decorated with
 :data:`hookimpl`, each named after one hook below.  The built-in simulator,
-learners and scenarios are registered in exactly this way, so they are the
-worked examples.  A minimal third-party plugin::
+learners, scenarios and loggers are registered in exactly this way, so they
+are the worked examples.  A minimal third-party plugin::
 
     # my_plugin.py
     from beerpong_core.hookspecs import hookimpl
@@ -117,6 +117,31 @@ def bp_register_scenarios(register: Register) -> None:
     ``options`` attribute (name -> type; none declared: none accepted).
     ``cup_distance(k)`` must stay inside ``cup_range``.  Check a scenario
     with :func:`beerpong_core.testing.check_scenario`.
+    """
+
+
+@hookspec
+def bp_register_loggers(register: Register) -> None:
+    """Register loggers: the experiment trackers of ``bp learn --log NAME`` and ``bp bench ... --log NAME``.
+
+    Call ``register(name, factory, description=...)``.  ``factory(target)``
+    returns a logger satisfying :class:`beerpong_core.loggers.Logger`;
+    ``target`` is the text after ``=`` in ``--log NAME=TARGET`` (a tracking
+    URI, a directory), None when the user gave none.  The factory may be a
+    ``Lazy("package.module:Class")``, and should import the tracker's library
+    itself (a missing one: raise a
+    :class:`~beerpong_core.errors.ConfigError` naming what to install), so
+    ``bp --help`` never imports it.
+
+    A logger implements the tracker's primitives only: ``start_run(name,
+    params, *, parent=None)`` returns a run with ``log_metrics(metrics,
+    step)``, ``log_text(key, text)``, ``log_artifact(path)`` and
+    ``end(status)``.  What is logged (every rollout's reward, success and
+    ``d2`` at its step, the run spec as ``params``, the summary, the store and
+    the figures) is decided once, by :mod:`beerpong_core.loggers.tracking`,
+    for every logger alike.  A logger that raises is dropped for the rest of
+    the command with a warning; the run goes on and its store keeps every
+    rollout.  Check a logger with :func:`beerpong_core.loggers.checks.check_logger`.
     """
 
 

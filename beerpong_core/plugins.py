@@ -38,7 +38,7 @@ from .errors import BeerpongError, BeerpongWarning, ConfigError, PluginError
 __all__ = ["PluginWarning", "Entry", "Registry", "Lazy", "call_factory", "get_plugin_manager", "get_registry",
            "reset"]
 
-KINDS = ("simulators", "learners", "scenarios")
+KINDS = ("simulators", "learners", "scenarios", "loggers")
 
 
 class PluginWarning(BeerpongWarning):
@@ -214,7 +214,7 @@ def _factory_error(entry: Entry, options: dict[str, Any], fixed: dict[str, Any],
 
 @dataclass(frozen=True)
 class Entry:
-    """One registered simulator, learner or scenario."""
+    """One registered simulator, learner, scenario or logger."""
 
     kind: str
     name: str
@@ -230,6 +230,7 @@ class Registry:
     simulators: dict[str, Entry] = field(default_factory=dict)
     learners: dict[str, Entry] = field(default_factory=dict)
     scenarios: dict[str, Entry] = field(default_factory=dict)
+    loggers: dict[str, Entry] = field(default_factory=dict)
     broken: list[tuple[str, str]] = field(default_factory=list)  # (plugin, error) skipped at load
 
     def of(self, kind: str) -> dict[str, Entry]:

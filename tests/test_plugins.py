@@ -269,7 +269,7 @@ def test_misspelt_hook_in_an_installed_plugin_breaks_only_that_plugin(tmp_path):
     assert res.returncode == 0 and "throw" in res.stdout
     assert res.stderr == f"warning: beerpong plugin 'typo' is skipped: {hint}; fix: rename the function to one of " \
                          "the hooks in beerpong_core.hookspecs (bp_register_commands, bp_register_learners, " \
-                         "bp_register_scenarios, bp_register_simulators)\n"
+                         "bp_register_loggers, bp_register_scenarios, bp_register_simulators)\n"
     res = bp(["throw", "--sim", "nosuch"], root)
     assert res.returncode == 2 and "no simulator named 'nosuch'" in res.stderr and "Traceback" not in res.stderr
 

@@ -15,6 +15,7 @@ from typing import Any
 import click
 
 from ..errors import ConfigError
+from .learn import LOG_HELP
 from .options import simulator_options
 
 __all__ = ["bench_group"]
@@ -32,6 +33,7 @@ def bench_group() -> None:
       bp bench run --learners osp,cmaes --scenario static --cups 2.2 --cups 3.4 --trials 10 --budget-rollouts 100
       bp bench static --resume --out bp-bench/fig5     continue a bench that was stopped
       bp bench report bp-bench/fig5                    figures and report.md again, from the store alone
+      bp bench static --quick --log mlflow             the bench a run in MLflow, each trial a run inside it
     """
 
 
@@ -52,6 +54,8 @@ def _shared(f):
         click.option("--resume", is_flag=True, help="Continue the bench in --out: run only the trials not stored yet."),
         click.option("-q", "--quiet", is_flag=True, help="No progress lines."),
         click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document on stdout."),
+        click.option("--log", "log", multiple=True, metavar="NAME[=TARGET]",
+                     help=LOG_HELP.format(what="the bench (a run, each trial a run inside it)")),
     ]
     for option in reversed(options):
         f = option(f)
@@ -101,7 +105,7 @@ _WARM_HELP = "Stored rollouts every trial starts from (repeatable; learners with
 @_shared
 def run_cmd(learners, scenario_name, scenario_settings, sim_name, sim_settings, trials, cups, cup_range,
             budget_updates, budget_rollouts, warm, seed, settings, out, workers, scheduler, resume, quiet,
-            as_json) -> None:
+            as_json, log) -> None:
     """Benchmark registered learners on a registered scenario and simulator.
 
     Every learner gets the same trials: trial i has the seed seed * 1000 + i and a cup (given, drawn from the
@@ -118,7 +122,7 @@ def run_cmd(learners, scenario_name, scenario_settings, sim_name, sim_settings, 
                      cups=_cups(cups), cup_range=_cup_range(cup_range), seed=seed,
                      budgets=_budgets(names, updates=budget_updates, rollouts=budget_rollouts),
                      learner_settings=_learner_settings(settings, names), warm_start=_warm_start(warm))
-    _run(spec, out, workers, scheduler, resume, quiet, as_json)
+    _run(spec, out, workers, scheduler, resume, quiet, as_json, log)
 
 
 @bench_group.command("static")
@@ -127,7 +131,7 @@ def run_cmd(learners, scenario_name, scenario_settings, sim_name, sim_settings, 
               help=_CUPS_HELP.format(range="U[2, 3.7] m"))
 @click.option("--budget-updates", "budgets", multiple=True, metavar="LEARNER=N",
               show_default="fd=30, power=30, osp=50: the paper's", help="Updates per trial for a learner (repeatable).")
-def static_cmd(learners, trials, quick, seed, settings, out, workers, scheduler, resume, quiet, as_json, cups,
+def static_cmd(learners, trials, quick, seed, settings, out, workers, scheduler, resume, quiet, as_json, log, cups,
                budgets) -> None:
     """The paper's figure 5: every learner on the same random cups and initialisations.
 
@@ -146,7 +150,7 @@ def static_cmd(learners, trials, quick, seed, settings, out, workers, scheduler,
     if trials is not None:
         extra["trials"] = trials
     spec = quick_spec("static", names, seed, **extra) if quick else paper_static(names, seed=seed, **extra)
-    _run(spec, out, workers, scheduler, resume, quiet, as_json)
+    _run(spec, out, workers, scheduler, resume, quiet, as_json, log)
 
 
 @bench_group.command("shifting")
@@ -154,8 +158,8 @@ def static_cmd(learners, trials, quick, seed, settings, out, workers, scheduler,
 @click.option("--every", type=int, default=10, show_default=True, help="The cup moves every N rollouts.")
 @click.option("--rollouts", type=int, default=100, show_default=True, help="Rollouts per trial.")
 @click.option("--warm-start", "warm", multiple=True, type=click.Path(dir_okay=False), help=_WARM_HELP)
-def shifting_cmd(learners, trials, quick, seed, settings, out, workers, scheduler, resume, quiet, as_json, every,
-                 rollouts, warm) -> None:
+def shifting_cmd(learners, trials, quick, seed, settings, out, workers, scheduler, resume, quiet, as_json, log,
+                 every, rollouts, warm) -> None:
     """The paper's figure 6: the cup moves to a new U[2, 3.7] m distance every N rollouts.
 
     The preset of bp bench run --scenario shifting --scenario-set every=N --scenario-set draw_first=true
@@ -171,7 +175,7 @@ def shifting_cmd(learners, trials, quick, seed, settings, out, workers, schedule
         spec = quick_spec("shifting", names, seed, **extra)
     else:
         spec = paper_shifting(names, seed=seed, every=every, rollouts=rollouts, **extra)
-    _run(spec, out, workers, scheduler, resume, quiet, as_json)
+    _run(spec, out, workers, scheduler, resume, quiet, as_json, log)
 
 
 @bench_group.command("report")
@@ -297,7 +301,7 @@ def _warm_start(paths: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resume: bool, quiet: bool,
-         as_json: bool) -> None:
+         as_json: bool, log: tuple[str, ...] = ()) -> None:
     import datetime
     import json
 
@@ -305,6 +309,7 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
     from ..bench.report import REPORT_NAME, write_outputs
     from ..bench.results import environment
     from ..executors import usable_workers
+    from ..loggers.tracking import Tracking, check_log_options, open_tracking
     from ..progress import ProgressLines, is_terminal
 
     if workers is None:
@@ -322,11 +327,23 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
     out_dir = Path(out)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out!r} is a file", "give a directory")
-    check_out(spec, out_dir, resume)  # a mistake in one line, before anything starts or is printed
+    stored = check_out(spec, out_dir, resume)  # a mistake in one line, before anything starts or is printed
+    check_log_options(log)
     t0 = time.perf_counter()
     env = environment(["bp", *sys.argv[1:]])  # the code this bench runs is the code installed now, not when it ends
+    tracking = open_tracking(log) if log else Tracking()
+    tracked = None
+    if tracking:
+        from ..loggers.tracking import spec_params
+
+        tracked = tracking.start(out_dir.resolve().name, {**spec_params((stored or spec).to_dict()),
+                                                          "out": str(out_dir.resolve()), "resumed": resume})
 
     def on_trial(progress, trial, result) -> None:
+        if tracked is not None and trial is not None:
+            from ..loggers.tracking import log_trial
+
+            log_trial(tracking, tracked, result)
         if quiet:
             return
         counts = "  ".join(f"{k} {progress.per_learner.get(k, 0)}/{spec.trials}" for k in spec.learners)
@@ -353,17 +370,33 @@ def _run(spec, out: str | None, workers: int | None, scheduler: str | None, resu
     try:
         progress = run_bench(spec, out_dir, workers=workers, scheduler=scheduler, resume=resume, on_trial=on_trial,
                              progress=lines)
-    except BenchStopped as stopped:
+        timing = {"wall_seconds": round(time.perf_counter() - t0, 2), "workers": None if scheduler else workers,
+                  "scheduler": scheduler, "resumed": progress.skipped > 0}
+        summary = write_outputs(out_dir, timing=timing, environment=env)
+    except BaseException as exc:
+        if tracked is not None:
+            from ..loggers.tracking import bench_artifacts
+
+            interrupted = isinstance(exc, (BenchStopped, KeyboardInterrupt))
+            tracked.finish("killed" if interrupted else "failed", artifacts=bench_artifacts(out_dir))
+        tracking.close()
+        if not isinstance(exc, BenchStopped):
+            raise
         import signal
 
-        name = signal.Signals(stopped.signum).name
-        click.echo(f"{'(interrupted)' if stopped.signum == signal.SIGINT else 'stopped by ' + name}: "
-                   f"{stopped.progress.done} of {stopped.progress.total} trials stored in {out_dir}, the cluster "
+        name = signal.Signals(exc.signum).name
+        click.echo(f"{'(interrupted)' if exc.signum == signal.SIGINT else 'stopped by ' + name}: "
+                   f"{exc.progress.done} of {exc.progress.total} trials stored in {out_dir}, the cluster "
                    f"closed; continue with the same command and --resume", err=True)
-        raise SystemExit(128 + int(stopped.signum)) from None
-    timing = {"wall_seconds": round(time.perf_counter() - t0, 2), "workers": None if scheduler else workers,
-              "scheduler": scheduler, "resumed": progress.skipped > 0}
-    summary = write_outputs(out_dir, timing=timing, environment=env)
+        raise SystemExit(128 + int(exc.signum)) from None
+    if tracked is not None:
+        from ..loggers.tracking import bench_artifacts, bench_metrics
+
+        tracked.metrics(bench_metrics(summary), progress.done)
+        tracked.finish("finished", artifacts=bench_artifacts(out_dir))
+        tracking.close()
+        for label, where in tracked.where():
+            click.echo(f"logged to {label}: {where}", err=True)
     if as_json:
         click.echo(json.dumps(summary))
         return

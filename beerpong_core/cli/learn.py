@@ -11,7 +11,11 @@ import click
 
 from .options import simulator_options
 
-__all__ = ["learn_cmd", "rerun_cmd", "spec_of_flags"]
+__all__ = ["learn_cmd", "rerun_cmd", "spec_of_flags", "LOG_HELP"]
+
+LOG_HELP = ("Log {what} to an experiment tracker (repeatable): mlflow (MLFLOW_TRACKING_URI, else ./mlflow.db; "
+            "mlflow=URI another store), tensorboard (event files in bp-runs/tensorboard; tensorboard=DIR another "
+            "directory), or a plugin's logger (bp plugins lists them).")
 
 
 def _default_out(learner: str) -> Path:
@@ -46,13 +50,14 @@ def _default_out(learner: str) -> Path:
 @click.option("--workers", type=int, default=1, show_default=True,
               help="Evaluate a learner's batches on N local dask worker processes (FD, PoWER; results unchanged).")
 @click.option("--trajectories", is_flag=True, help="Store the ball trajectory of every rollout.")
+@click.option("--log", "log", multiple=True, metavar="NAME[=TARGET]", help=LOG_HELP.format(what="the run"))
 @click.option("--json", "as_json", is_flag=True, help="Print the final summary as one JSON object.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario_settings: tuple[str, ...],
               n_rollouts: int | None, n_updates: int | None, seed: int, out: str | None,
               settings: tuple[str, ...], warm: tuple[str, ...], allow_mixed_sim: bool, model: str | None,
-              sim_name: str, sim_settings: tuple[str, ...], workers: int, trajectories: bool, as_json: bool,
-              quiet: bool) -> None:
+              sim_name: str, sim_settings: tuple[str, ...], workers: int, trajectories: bool, log: tuple[str, ...],
+              as_json: bool, quiet: bool) -> None:
     """Learn a throw: run a learner against the simulator, storing every rollout as it finishes.
 
     \b
@@ -62,9 +67,11 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
       bp learn --plugin osp --warm-start datasets/run42.h5 --cup 3.1 --rollouts 10
       bp learn --plugin osp --scenario shifting --scenario-set every=10 --rollouts 100 --seed 3
       bp learn --plugin fd --updates 20 --workers 2 --json --quiet
+      bp learn --plugin osp --rollouts 40 --log mlflow --log tensorboard=bp-runs/tb
     """
     from ..executors import usable_workers
     from ..experiment import Experiment
+    from ..loggers.tracking import Tracking, check_log_options, open_tracking
 
     workers, too_many = usable_workers(workers)
     if too_many:
@@ -73,6 +80,7 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
                          scenario_name=scenario_name, scenario_settings=scenario_settings, cup=cup, seed=seed,
                          n_rollouts=n_rollouts, n_updates=n_updates, warm=warm, allow_mixed_sim=allow_mixed_sim,
                          model=model, workers=workers, trajectories=trajectories)
+    check_log_options(log)  # a misspelt logger is refused before anything is built
     exp = Experiment(spec).build()
     note = exp.learner_.summary() if hasattr(exp.learner_, "summary") else ""
     if (warm or model) and not quiet:
@@ -83,14 +91,20 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
     total = exp.total_rollouts()
     from ..progress import ProgressLines
 
+    tracking = open_tracking(log) if log else Tracking()  # before the progress lines: MLflow takes seconds to start
     # on a terminal click's bar; elsewhere (a pipe, a file) the bar prints its label only, and these lines say more
     progress = ProgressLines(total, f"{learner_name} on {sim_name}", stream=sys.stderr, quiet=quiet)
-    state: dict[str, Any] = {"last": 0.0}
+    state: dict[str, Any] = {"last": 0.0, "tracked": None}
 
     def on_open(writer) -> None:
         if writer.recovered:
             click.echo(f"recovered {out_path}: its last writer stopped without closing it (killed, or its disk "
                        f"full); every rollout it stored is kept, and this run is added as {writer.run_id}", err=True)
+        if tracking:
+            from ..loggers.tracking import learn_params
+
+            state["tracked"] = tracking.start(f"{out_path.stem}-{writer.run_id}",
+                                              learn_params(exp.spec_, store=out_path.resolve(), run_id=writer.run_id))
 
     def status(_) -> str:
         text = f"best {progress.best or 0.0:.3f} last {state['last']:.3f} successes {progress.successes}"
@@ -106,8 +120,16 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
             state["last"] = r.reward
             progress.rollout(r)
             bar.update(1, r)
+            if state["tracked"] is not None:
+                state["tracked"].rollout(k + 1, r)
 
-        result = exp.run(out=out_path, on_rollout=on_rollout, on_open=on_open)
+        try:
+            result = exp.run(out=out_path, on_rollout=on_rollout, on_open=on_open)
+        except BaseException as exc:
+            if state["tracked"] is not None:
+                state["tracked"].end("killed" if isinstance(exc, KeyboardInterrupt) else "failed")
+            tracking.close()
+            raise
     run_id = result.run_id
     from ..learner import policy_parameters
 
@@ -120,6 +142,9 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
         summary["warm_start"] = {"stored": len(exp.prior_), "note": note}
     if model:
         summary["model"] = {"path": model, "note": note}
+    if state["tracked"] is not None:
+        _log_learn_run(state["tracked"], exp, result, summary, out_path)
+    tracking.close()
     if as_json:
         click.echo(json.dumps(summary))
     else:
@@ -156,6 +181,30 @@ def learn_cmd(learner_name: str, scenario_name: str, cup: float | None, scenario
             click.echo(f"stopped by {signal.Signals(signum).name}; the run is closed, every finished rollout stored",
                        err=True)
         raise SystemExit(128 + int(signum))
+
+
+def _log_learn_run(tracked, exp, result, summary: dict[str, Any], out_path: Path) -> None:
+    """The end of a ``bp learn`` run in its loggers (``beerpong_core.loggers.tracking`` says what it logs)."""
+    import tempfile
+    import warnings
+
+    from ..loggers.tracking import LoggerWarning, learning_curve_png
+
+    texts = {"summary.json": json.dumps(summary, indent=1), "command": exp.spec_.command_line(),
+             "learner": exp.learner_.summary() if hasattr(exp.learner_, "summary") else ""}
+    with tempfile.TemporaryDirectory(prefix="bp-learn-") as tmp:
+        curve = None
+        try:
+            curve = learning_curve_png(result.rollouts, Path(tmp) / "learning_curve.png",
+                                       title=f"{exp.spec_.learner} on {exp.spec_.simulator}, {out_path.name}:"
+                                             f"{result.run_id}")
+        except Exception as exc:  # noqa: BLE001 - a figure the run does not need: the rest is logged
+            warnings.warn(f"the learning curve was not drawn for the loggers: {type(exc).__name__}: {exc}",
+                          LoggerWarning, stacklevel=1)
+        tracked.finish("killed" if result.interrupted else "finished", summary=result.summary(),
+                       step=len(result.rollouts), texts=texts, artifacts=[out_path, *([curve] if curve else [])])
+    for label, where in tracked.where():
+        click.echo(f"logged to {label}: {where}", err=True)
 
 
 def spec_of_flags(*, learner_name: str, settings=(), sim_name: str = "drake", sim_settings=(),

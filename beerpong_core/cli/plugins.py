@@ -1,4 +1,4 @@
-"""``bp plugins``: every registered simulator, learner and scenario; ``--details``; ``--check`` (the kit);
+"""``bp plugins``: every registered simulator, learner, scenario and logger; ``--details``; ``--check`` (the kit);
 ``bp plugins new`` (a plugin distribution from the template)."""
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ from ..errors import BeerpongError, ConfigError
 
 __all__ = ["plugins_cmd"]
 
+_KINDS = ("simulators", "learners", "scenarios", "loggers")
+
 
 def _registry():
     from ..plugins import get_registry
@@ -24,13 +26,13 @@ def _registry():
 @click.option("--json", "as_json", is_flag=True, help="Print the list (or the check results) as JSON.")
 @click.option("--details", is_flag=True,
               help="Also list each learner's hyperparameters, capabilities and batch size, "
-                   "and each scenario's options.")
+                   "each scenario's options and what each logger's --log NAME=TARGET takes.")
 @click.option("--check", "run_checks", is_flag=True,
               help="Run the conformance checks (beerpong_core.testing) on every installed plugin; exit 1 if one fails.")
 @click.option("--only", multiple=True, metavar="NAME", help="With --check: only the plugins of this name (repeatable).")
 @click.pass_context
 def plugins_cmd(ctx: click.Context, as_json: bool, details: bool, run_checks: bool, only: tuple[str, ...]) -> None:
-    """List every registered simulator, learner and scenario, with its distribution and version.
+    """List every registered simulator, learner, scenario and logger, with its distribution and version.
 
     \b
     Examples:
@@ -53,7 +55,7 @@ def plugins_cmd(ctx: click.Context, as_json: bool, details: bool, run_checks: bo
     if only and not run_checks:
         raise ConfigError("--only goes with --check", "write bp plugins --check --only NAME")
     if run_checks:
-        known = {n for kind in ("simulators", "learners", "scenarios") for n in reg.of(kind)}
+        known = {n for kind in _KINDS for n in reg.of(kind)}
         unknown = [n for n in only if n not in known]
         if unknown:
             raise ConfigError(f"no plugin named {', '.join(map(repr, unknown))} is registered",
@@ -61,7 +63,7 @@ def plugins_cmd(ctx: click.Context, as_json: bool, details: bool, run_checks: bo
         _run_plugin_checks(reg, as_json, set(only))
         return
     rows = []
-    for kind in ("simulators", "learners", "scenarios"):
+    for kind in _KINDS:
         for name, e in sorted(reg.of(kind).items()):
             # a Lazy target is looked for without importing it (Lazy.missing); --details imports it, and its
             # error, if any, replaces the quick one
@@ -78,7 +80,7 @@ def plugins_cmd(ctx: click.Context, as_json: bool, details: bool, run_checks: bo
     # columns as wide as their longest entry
     width = {k: max((len(str(r[k])) for r in rows), default=0) for k in ("name", "distribution", "version")}
     indent = " " * (4 + width["name"])
-    for kind in ("simulator", "learner", "scenario"):
+    for kind in (k[:-1] for k in _KINDS):
         click.echo(f"{kind}s:")
         for r in (r for r in rows if r["kind"] == kind):
             click.echo(f"  {r['name']:<{width['name']}}  {r['distribution']:<{width['distribution']}}  "
@@ -122,7 +124,27 @@ def _plugin_details(kind: str, entry) -> dict[str, Any]:
         options = scenario_options_of(obj) if kind == "scenarios" else (simulator_options_of(obj) or {})
         return {"error": None, "options": {k: type_name(t) for k, t in options.items()},
                 "option_defaults": option_defaults(obj, options)}
+    if kind == "loggers":
+        return {"error": None, **_logger_details(obj)}
     return {"error": None}
+
+
+def _logger_details(obj: Any) -> dict[str, Any]:
+    """What ``--log NAME=TARGET`` takes (the logger's ``target_help``, else its doc's first line) and whether the
+    libraries it declares in ``requires`` (module -> how to install it) are there, found without importing them."""
+    import importlib.util
+    import inspect
+
+    def installed(module: str) -> bool:
+        try:
+            return importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):
+            return False
+
+    target = getattr(obj, "target_help", None) or (inspect.getdoc(obj) or "").split("\n\n")[0].replace("\n", " ")
+    requires = dict(getattr(obj, "requires", None) or {})
+    return {"target": target,
+            "requires": {m: {"installed": installed(m), "install": how} for m, how in requires.items()}}
 
 
 def _batch_size_of_class(cls: type) -> tuple[int | None, list[str]]:
@@ -168,6 +190,10 @@ def _detail_lines(row: dict[str, Any]) -> list[str]:
         lines.append(f"{_batch_size_text(row['batch_size'], row['batch_size_set_by'])}; "
                      f"capabilities: {', '.join(row['capabilities']) or 'none'}")
         lines += [f"--set {k}={v['default']}  ({v['type']})" for k, v in row["hyperparameters"].items()]
+    if "target" in row:
+        lines += [row["target"]] if row["target"] else []
+        lines += [f"needs {m}: {'installed' if r['installed'] else 'not installed (' + r['install'] + ')'}"
+                  for m, r in row["requires"].items()]
     if "options" in row:
         defaults = row.get("option_defaults", {})
         option = "--scenario-set" if row["kind"] == "scenario" else "--sim-set"
@@ -177,9 +203,14 @@ def _detail_lines(row: dict[str, Any]) -> list[str]:
 
 
 def _run_plugin_checks(reg, as_json: bool, only: set[str]) -> None:
-    from ..testing import CheckSkipped, registry_checks
+    from functools import partial
 
-    checks = [c for c in registry_checks(reg) if not only or c.plugin in only]
+    from ..testing import Check, CheckSkipped, check_entry_resolves, registry_checks
+
+    # a logger is only imported here: running one writes to its tracker (check_logger does, in its author's tests)
+    logger_checks = [Check("logger", name, "resolves", partial(check_entry_resolves, entry))
+                     for name, entry in sorted(reg.of("loggers").items())]
+    checks = [c for c in registry_checks(reg) + logger_checks if not only or c.plugin in only]
     width_kind = max((len(c.kind) for c in checks), default=0)  # columns as wide as their longest entry
     width_plugin = max((len(c.plugin) for c in checks), default=0)
     results: list[dict[str, Any]] = []
