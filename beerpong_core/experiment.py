@@ -190,15 +190,18 @@ def setup_learner(learner: Any, simulator: Any, seed: int, initial: np.ndarray |
 
 
 def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool,
-                    n_params: int | None = None) -> list[Rollout]:
+                    n_params: int | None = None) -> Sequence[Rollout]:
     """Rollouts of every run in ``paths``; refuses other simulator configurations unless ``allow_mixed``.
 
     Runs whose policies have another number of parameters than ``n_params`` are refused whatever
-    ``allow_mixed`` says: no learner can use them.
+    ``allow_mixed`` says: no learner can use them.  The rollouts come as a
+    :class:`~beerpong_core.store.stored_rollouts.StoredRollouts`: their columns read and checked, each built
+    only when a learner asks for it (a learner that chooses on the columns builds only what it keeps).
     """
     from .store import open_store
+    from .store.stored_rollouts import StoredRollouts
 
-    rollouts: list[Rollout] = []
+    parts: list[StoredRollouts] = []
     for path in paths:
         with open_store(path) as store:
             runs = store.runs()
@@ -219,8 +222,8 @@ def load_warm_start(paths: Sequence[str], sim_hash: str, allow_mixed: bool,
                         f"configuration (hash {other}, this run uses {sim_hash})",
                         "warm-start from data of the same simulator configuration, or pass --allow-mixed-sim "
                         "if you know the difference does not matter")
-                rollouts.extend(store.rollouts(run=run.run_id))
-    return rollouts
+            parts.append(store.stored_rollouts(run=[r.run_id for r in runs]))
+    return StoredRollouts.concat(parts)
 
 
 @dataclass
@@ -306,7 +309,7 @@ class Experiment:
         scenario = build_scenario(spec.scenario, scenario_options, cup, tuple(sim.cup_range), spec.seed)
         task = setup_learner(learner, sim, spec.seed)
         sim_hash = config_hash(sim.config())
-        prior: list[Rollout] = []
+        prior: Sequence[Rollout] = []
         if spec.warm_start:
             prior = load_warm_start(spec.warm_start, sim_hash, spec.allow_mixed_sim, sim.n_params)
             _tell_warm_start(learner, prior, spec.warm_start)
@@ -392,7 +395,7 @@ def run(spec: RunSpec, **options: Any) -> ExperimentResult:
     return Experiment(spec).run(**options)
 
 
-def _tell_warm_start(learner: Any, rollouts: list[Rollout], sources: Sequence[str]) -> None:
+def _tell_warm_start(learner: Any, rollouts: Sequence[Rollout], sources: Sequence[str]) -> None:
     """``learner.warm_start(rollouts)``, with ``sources=`` (the stores' paths) when its ``warm_start`` takes it."""
     try:
         takes_sources = "sources" in inspect.signature(learner.warm_start).parameters

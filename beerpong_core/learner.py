@@ -185,7 +185,7 @@ class BaseLearner:
         self.rng_ = np.random.default_rng(seed)
         self.theta_ = self.clip(np.asarray(initial, dtype=float))  # (n_params,) current mean / guess
         self.history_: list[Rollout] = []  # every rollout told, in order
-        self.prior_: list[Rollout] = []  # warm-start rollouts
+        self.prior_: Sequence[Rollout] = []  # warm-start rollouts (stored ones built only when read)
         self.n_updates_ = 0
         self.best_rollout_: Rollout | None = None
         self.task_ = task
@@ -200,8 +200,10 @@ class BaseLearner:
     def warm_start(self, rollouts: Sequence[Rollout], sources: Sequence[str] = ()) -> None:
         """Keep ``rollouts`` in ``prior_``; ``sources`` are the paths of the stores they came from (a learner
         may read files of its own shipped beside them)."""
+        from .store.stored_rollouts import concat_rollouts
+
         self._require_setup("warm_start")
-        self.prior_.extend(rollouts)
+        self.prior_ = concat_rollouts(self.prior_, rollouts)
 
     def summary(self) -> str:
         """What this learner has to say of its start, in one line ("" when nothing): how it used a warm start

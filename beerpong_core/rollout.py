@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Bounce", "Rollout", "STATUSES", "BODIES", "N_PARAMS", "FIELD_KINDS"]
+__all__ = ["Bounce", "Rollout", "STATUSES", "BODIES", "N_PARAMS", "FIELD_KINDS", "safe_columns"]
 
 #: Number of policy parameters of the paper's DMP policy (3 joints x (goal + 4 weights)).
 N_PARAMS = 15
@@ -36,6 +36,12 @@ STATUSES: Mapping[str, str] = {
 
 #: Scene bodies a bounce can be on.
 BODIES = ("table", "cup_bottom", "cup_wall", "cup_rim", "floor", "other", "cup_liquid")
+
+
+def safe_columns(status: np.ndarray, peak_torque_ratio: np.ndarray) -> np.ndarray:
+    """(n,) bool: :attr:`Rollout.safe` of n rollouts from their ``status`` (n,) and ``peak_torque_ratio`` (n,)
+    columns (a store's, say): status ``ok`` and no motor asked for more than its limit (ratio > 1)."""
+    return (np.asarray(status) == "ok") & ~(np.asarray(peak_torque_ratio, dtype=float) > 1.0)
 
 
 def _frozen_array(value: Any, shape: tuple[int, ...] | None, dtype: Any = np.float64) -> np.ndarray:
@@ -220,13 +226,13 @@ class Rollout:
     @property
     def saturated(self) -> bool:
         """Whether a motor was asked for more than its torque limit before release (False when not measured)."""
-        return self.peak_torque_ratio > 1.0
+        return self.peak_torque_ratio > 1.0  # the limit safe_columns reads too
 
     @property
     def safe(self) -> bool:
         """A throw a real arm can make as asked: status ``ok`` (no joint position or velocity limit hit) and no
-        torque beyond a limit.  The benchmarks count only safe successes."""
-        return self.status == "ok" and not self.saturated
+        torque beyond a limit (:func:`safe_columns`).  The benchmarks count only safe successes."""
+        return bool(safe_columns(np.array([self.status]), np.array([self.peak_torque_ratio]))[0])
 
     @property
     def released(self) -> bool:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import BeerpongError
+from ..rollout import safe_columns
 
 __all__ = ["StoreCache", "StoreData", "store_paths", "read_store", "run_detail", "rollout_row", "stored_row",
            "side_path", "finite_or_none", "group_curves", "filter_values", "STORE_SUFFIXES"]
@@ -100,7 +101,7 @@ def read_store(path: Path) -> StoreData:
         data.error = str(exc)
         return data
     runs = arrays["run"]  # (N,) int, the number in each rollout's run id
-    safe = (arrays["status"] == "ok") & ~(arrays["peak_torque_ratio"] > 1.0)  # Rollout.safe, on columns
+    safe = safe_columns(arrays["status"], arrays["peak_torque_ratio"])  # (N,) Rollout.safe
     for info in infos:
         number = int(info.run_id.rsplit("-", 1)[-1])
         rows = np.flatnonzero(runs == number)[: info.n_rollouts]  # (n,)

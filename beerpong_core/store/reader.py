@@ -280,7 +280,8 @@ class StoreReader:
         except _H5_ERRORS as exc:
             raise _damaged(self.path, exc) from None
 
-    def _run_rollouts(self, info: RunInfo, lay: RunLayout, cup: CupSelector, with_trajectories: bool):
+    def _run_columns(self, info: RunInfo, lay: RunLayout, cup: CupSelector):
+        """A run's per-rollout columns (every row), the rows ``cup`` selects (n_selected,), and its flat tables."""
         n = info.n_rollouts
         d = self._columns(lay, [c.name for c in ROLLOUT_COLUMNS], n)
         rows = np.flatnonzero(cup_mask(d["cup_position"][:, 1], cup))  # (n_selected,)
@@ -292,6 +293,35 @@ class StoreReader:
             with self._reading(lay, name):
                 length = max(0, min(length, self._dataset(lay, name).shape[0]))  # _decode names rows beyond it
             flat[name] = self._rows(lay, name, length)
+        return d, rows, flat
+
+    def stored_rollouts(
+        self,
+        run: RunSelector = None,
+        learner: str | None = None,
+        cup: CupSelector = None,
+        simulator_hash: str | None = None,
+    ):
+        """The complete rollouts matching every filter (as :meth:`rollouts`), as a
+        :class:`~beerpong_core.store.stored_rollouts.StoredRollouts`: their columns read and checked now, each
+        rollout built only when it is asked for (no trajectories)."""
+        from .stored_rollouts import RunColumns, StoredRollouts
+
+        parts = []
+        try:
+            for info, lay in self._select(run, learner, simulator_hash):
+                if info.n_rollouts == 0:
+                    continue
+                d, rows, flat = self._run_columns(info, lay, cup)
+                _check_offsets(self.path, info.run_id, d, rows, flat, len(lay.codes["bounces_body"]))
+                parts.append(RunColumns(self.path, info.run_id, rows, d, flat, tuple(lay.codes["status"]),
+                                        tuple(lay.codes["bounces_body"]), self._decode))
+        except _H5_ERRORS as exc:
+            raise _damaged(self.path, exc) from None
+        return StoredRollouts(parts)
+
+    def _run_rollouts(self, info: RunInfo, lay: RunLayout, cup: CupSelector, with_trajectories: bool):
+        d, rows, flat = self._run_columns(info, lay, cup)
         read_trajectory = None
         if with_trajectories:
             with self._reading(lay, "trajectory"):
@@ -443,6 +473,23 @@ class StoreReader:
 
     def __repr__(self) -> str:
         return f"<StoreReader {self.path} ({'closed' if self._file is None else 'open'})>"
+
+
+def _check_offsets(path: Path, run_id: str, d: dict[str, np.ndarray], rows: np.ndarray, flat: dict[str, np.ndarray],
+                   n_bodies: int) -> None:
+    """What :meth:`StoreReader._decode` checks of each rollout's place in the flat tables, for ``rows`` at once:
+    a StoreError naming the first rollout whose bounces or flags lie outside them, or whose body code is unknown."""
+    b0, nb = d["bounce_start"][rows], d["n_bounces"][rows]  # (m,) each
+    f0, nf = d["flags_start"][rows], d["flags_len"][rows]
+    bad = ((b0 < 0) | (nb < 0) | (b0 + nb > len(flat["bounces_time"])) | (f0 < 0) | (nf < 0)
+           | (f0 + nf > len(flat["flags_json"])))  # (m,)
+    if np.any(flat["bounces_body"] >= n_bodies):
+        first_bad_bounce = int(np.flatnonzero(flat["bounces_body"] >= n_bodies)[0])
+        bad |= (b0 <= first_bad_bounce) & (first_bad_bounce < b0 + nb)
+    if bad.any():
+        i = int(rows[np.flatnonzero(bad)[0]])
+        raise StoreError(f"{path}: run {run_id}, rollout {i} is damaged: its bounces or flags lie outside the "
+                         "run's tables, or name an unknown body", "restore the file from a copy")
 
 
 def _reader(f: h5py.File, p: Path) -> StoreReader:

@@ -94,7 +94,8 @@ import numpy as np
 
 from beerpong_core.learner import BaseLearner
 from beerpong_core.reward import CupGeometry
-from beerpong_core.rollout import Rollout
+from beerpong_core.rollout import Rollout, safe_columns
+from beerpong_core.store.stored_rollouts import StoredRollouts, concat_rollouts
 
 from . import osp_warm_start
 from .fit_cache import FitCache
@@ -116,6 +117,7 @@ from .osp_gp_fits import GPFits
 from .osp_interval import interval_log_prob, log_interval
 from .osp_objective import Candidate, PlanResult, best_candidate, log_objective_mu_var_and_grad, plan
 from .osp_targets import (
+    Flights,
     ForwardTarget,
     descent_crossing,
     first_contact,
@@ -274,7 +276,7 @@ class OneStepPilco(BaseLearner):
         self._since_refit = 0  # points added since the last refit of the hyperparameters
         self.last_plan_: PlanResult | None = None
         self._from_model_file = False  # started from a format-1 model file's points
-        self._pending_prior: list[Rollout] = []  # warm-start rollouts not yet model data (taken at the first ask)
+        self._pending_prior: Sequence[Rollout] = []  # warm-start rollouts not yet model data (taken at the first ask)
         self.warm_start_kept_ = 0
         self.warm_start_summary_ = ""
         self.model_summary_ = ""
@@ -310,8 +312,8 @@ class OneStepPilco(BaseLearner):
     def _add_rollouts(self, rollouts: Sequence[Rollout]) -> None:
         self.model_.observe(rollouts)
         rule = self.forward_target
-        self._add(np.array([r.parameters for r in rollouts]), np.array([rule.value(r) for r in rollouts]),
-                  np.array([rule.includes(r) for r in rollouts], dtype=bool),
+        flights = Flights.of(rollouts)
+        self._add(np.array([r.parameters for r in rollouts]), rule.values(flights), rule.included(flights),
                   np.array([release_time(r) for r in rollouts]),
                   {c.name: np.array([c.target(r) for r in rollouts]) for c in self.constraints_})
 
@@ -325,8 +327,7 @@ class OneStepPilco(BaseLearner):
         super().warm_start(rollouts, sources)
         for path in sources:
             self.fit_cache_.add_source(fit_file_of(path))
-        self._pending_prior.extend(r for r in rollouts
-                                   if r.parameters.shape == (self.n_params_,) and np.all(np.isfinite(r.parameters)))
+        self._pending_prior = concat_rollouts(self._pending_prior, rollouts)  # stored ones stay columns
         if self.history_:
             self._take_prior(self.history_[-1].cup_position)
 
@@ -346,29 +347,49 @@ class OneStepPilco(BaseLearner):
         self._take_prior(cup_position)
 
     def _take_prior(self, cup_position: np.ndarray) -> None:
-        good, self._pending_prior = self._pending_prior, []
-        if not good:
+        pending, self._pending_prior = self._pending_prior, []
+        if not len(pending):
             return
-        kept = self.warm_start_subset(good, float(cup_position[1]))
+        X, flights, usable = self._prior_columns(pending)
+        rows = np.flatnonzero(usable)  # (n_usable,) the rollouts of pending with parameters of this policy
+        chosen = self._subset_rows(flights, X, rows, float(cup_position[1]))
+        kept = [pending[int(i)] for i in chosen]  # built here: only what is fitted on
         self._add_rollouts(kept)
         self._since_refit = self.refit_every  # refit on the first proposal
         self.warm_start_kept_ = len(kept)
-        self.warm_start_summary_ = (f"{self.name} kept {len(kept)} of {len(good)} stored rollouts" + (
+        self.warm_start_summary_ = (f"{self.name} kept {len(kept)} of {len(rows)} stored rollouts" + (
             f" (warm_start_max: those whose model target lies nearest the cup at {float(cup_position[1]):.2f} m, "
-            "and the failed throws nearest them)" if len(kept) < len(good) else ""))
+            "and the failed throws nearest them)" if len(kept) < len(rows) else ""))
+
+    def _prior_columns(self, rollouts: Sequence[Rollout]) -> tuple[np.ndarray, Flights, np.ndarray]:
+        """``(X (n, n_params), flights, usable (n,))`` of warm-start rollouts: their parameters (NaN where a
+        rollout's have another length), their flights, and which have finite parameters of this policy's length;
+        from a stored sequence's columns without building its rollouts."""
+        if isinstance(rollouts, StoredRollouts):
+            X = rollouts.arrays()["parameters"]  # (n, P)
+            if X.ndim != 2 or X.shape[1] != self.n_params_:
+                X = np.full((len(rollouts), self.n_params_), np.nan)
+        else:
+            X = np.array([r.parameters if r.parameters.shape == (self.n_params_,) else np.full(self.n_params_, np.nan)
+                          for r in rollouts], dtype=float).reshape(len(rollouts), self.n_params_)
+        return X, Flights.of(rollouts), np.all(np.isfinite(X), axis=1)
+
+    def _subset_rows(self, flights: Flights, X: np.ndarray, rows: np.ndarray, target: float) -> np.ndarray:
+        """The rows (of ``rows``, in order) OSP fits on for a cup at ``target``: all, or ``warm_start_max``
+        (:func:`.osp_warm_start.warm_start_rows`)."""
+        cap = int(self.warm_start_max)
+        if cap <= 0 or len(rows) <= cap:
+            return rows
+        rule = self.forward_target
+        chosen = osp_warm_start.warm_start_rows(target, cap, rule.included(flights)[rows], rule.values(flights)[rows],
+                                                X[rows], np.maximum(self.high_ - self.low_, 1e-12))
+        return rows[chosen]
 
     def warm_start_subset(self, rollouts: Sequence[Rollout], target: float) -> list[Rollout]:
         """The stored rollouts OSP fits on for a cup at ``target`` (m): all, or ``warm_start_max`` of them
-        (:func:`.osp_warm_start.warm_start_subset`)."""
-        rollouts = list(rollouts)
-        cap = int(self.warm_start_max)
-        if cap <= 0 or len(rollouts) <= cap:
-            return rollouts
-        rule = self.forward_target
-        return osp_warm_start.warm_start_subset(
-            rollouts, target, cap, np.array([rule.includes(r) for r in rollouts], dtype=bool),
-            np.array([rule.value(r) for r in rollouts]), np.array([r.parameters for r in rollouts]),
-            np.maximum(self.high_ - self.low_, 1e-12))
+        (:func:`.osp_warm_start.warm_start_rows`); rollouts whose parameters are not this policy's are left out."""
+        X, flights, usable = self._prior_columns(rollouts)
+        return [rollouts[int(i)] for i in self._subset_rows(flights, X, np.flatnonzero(usable), target)]
 
     def load_model(self, path: str) -> None:
         """Start from a model file (``bp gp fit --out``): the rollouts it was fitted from, as a warm start takes them.
@@ -453,12 +474,22 @@ class OneStepPilco(BaseLearner):
         """What ``exploit`` throws at the cup ``target``: of the safe successes there (the learner's own and a warm
         start's), the one whose model target came nearest the cup's centre; None before any."""
         rule = self.forward_target
-        wins = [r for r in (*self.prior_, *self.history_)
+        wins = [r for r in (*self._stored_wins(target), *self.history_)
                 if r.success and r.safe and abs(float(r.cup_position[1]) - target) < 1e-9]
         if not wins:
             return None
         miss = [abs(rule.value(r) - target) if rule.includes(r) else math.inf for r in wins]
         return np.array(wins[int(np.argmin(miss))].parameters, dtype=float)
+
+    def _stored_wins(self, target: float) -> Sequence[Rollout]:
+        """The warm start's safe successes at the cup ``target`` (from a stored sequence's columns: only those
+        built), or every warm-start rollout (a list: :meth:`exploited` filters it)."""
+        if not isinstance(self.prior_, StoredRollouts):
+            return self.prior_
+        a = self.prior_.arrays()
+        safe = safe_columns(a["status"], a["peak_torque_ratio"])  # (n,)
+        hits = a["success"] & safe & (np.abs(a["cup_position"][:, 1] - target) < 1e-9)  # (n,)
+        return self.prior_.take(np.flatnonzero(hits))
 
     def _best_index(self, target: float) -> int:
         """The row of ``X_`` that :meth:`best_for` returns (there must be data)."""

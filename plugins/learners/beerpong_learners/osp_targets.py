@@ -36,15 +36,18 @@ first bounce and the next known point of the flight fix it exactly
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from beerpong_core.rollout import Rollout
 
-__all__ = ["GRAVITY", "FAILED", "ForwardTarget", "flight_after_first_bounce", "descent_crossing", "rim_crossing",
-           "model_target", "in_forward_model", "forward_model_left_out", "first_contact", "second_bounce_time",
-           "second_bounce_time_left_out", "release_time", "release_time_left_out", "table_first_left_out"]
+__all__ = ["GRAVITY", "FAILED", "Flights", "ForwardTarget", "flights_after_first_bounce", "descents",
+           "table_first_codes", "model_targets", "forward_model_codes", "flight_after_first_bounce",
+           "descent_crossing", "rim_crossing", "model_target", "in_forward_model", "forward_model_left_out",
+           "first_contact", "second_bounce_time", "second_bounce_time_left_out", "release_time",
+           "release_time_left_out", "table_first_left_out"]
 
 GRAVITY = 9.81  # m/s^2
 
@@ -53,42 +56,105 @@ FAILED = ("invalid_parameters", "solver_failed", "no_release")
 
 
 # ------------------------------------------------------------------ ball flight
-def flight_after_first_bounce(r: Rollout) -> tuple[float, float, float, float, float] | None:
-    """``(t1, y1, z1, vy, vz)`` of the free flight leaving the first bounce, or None.
+@dataclass(frozen=True)
+class Flights:
+    """n rollouts as the columns the forward model's target and its rule read.
+
+    Every rule of this module is computed on these columns at once (so that a
+    warm start chooses among 100,000 stored rollouts without building them);
+    the functions of one rollout are these rules on a column of one.
+    """
+
+    status: np.ndarray  # (n,) str
+    release_time: np.ndarray  # (n,) s, NaN if never released
+    n_bounces: np.ndarray  # (n,) int
+    body: np.ndarray  # (n, 2) str: the first two contacts' bodies, "" where there is none
+    time: np.ndarray  # (n, 2) s: their times, NaN where none
+    position: np.ndarray  # (n, 2, 3) m: where they were, NaN where none
+    end_time: np.ndarray  # (n,) s
+    final_position: np.ndarray  # (n, 3) m
+    cup_z: np.ndarray  # (n,) m: the cup position's height
+    d2: np.ndarray  # (n,) m
+
+    @classmethod
+    def of(cls, rollouts: Sequence[Rollout]) -> Flights:
+        """The columns of ``rollouts``: read from a stored sequence's columns without building its rollouts
+        (:class:`~beerpong_core.store.stored_rollouts.StoredRollouts`), else from each rollout."""
+        from beerpong_core.store.stored_rollouts import StoredRollouts
+
+        if isinstance(rollouts, StoredRollouts):
+            a = rollouts.arrays()
+            times, positions, bodies = rollouts.bounces(2)
+            return cls(a["status"].astype(object), a["release_time"], a["n_bounces"], bodies, times, positions,
+                       a["end_time"], a["final_position"], a["cup_position"][:, 2], a["d2"])
+        n = len(rollouts)
+        body = np.full((n, 2), "", dtype=object)
+        time = np.full((n, 2), np.nan)
+        position = np.full((n, 2, 3), np.nan)
+        for i, r in enumerate(rollouts):
+            for j, b in enumerate(r.bounces[:2]):
+                body[i, j], time[i, j], position[i, j] = b.body, b.time, b.position
+        return cls(np.array([r.status for r in rollouts], dtype=object),
+                   np.array([r.release_time for r in rollouts], dtype=float),
+                   np.array([r.n_bounces for r in rollouts], dtype=int), body, time, position,
+                   np.array([r.end_time for r in rollouts], dtype=float),
+                   np.array([r.final_position for r in rollouts], dtype=float).reshape(n, 3),
+                   np.array([float(r.cup_position[2]) for r in rollouts]),
+                   np.array([r.d2 for r in rollouts], dtype=float))
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+
+def _one(r: Rollout) -> Flights:
+    return Flights.of([r])
+
+
+def flights_after_first_bounce(f: Flights) -> tuple[np.ndarray, ...]:
+    """``(known, t1, y1, z1, vy, vz)``, each (n,): the free flight leaving each first bounce (``known`` False: none).
 
     Between the first bounce and the next contact (or the end of the
     episode) the ball is a projectile (no drag), so the first bounce and the
     next known point of the flight fix it exactly.
     """
-    if r.n_bounces < 1:
+    second = f.n_bounces >= 2  # (n,)
+    t1, p1 = f.time[:, 0], f.position[:, 0]  # (n,), (n, 3)
+    t2 = np.where(second, f.time[:, 1], f.end_time)  # (n,)
+    p2 = np.where(second[:, None], f.position[:, 1], f.final_position)  # (n, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dt = t2 - t1
+        known = (f.n_bounces >= 1) & (dt > 1e-3) & np.all(np.isfinite(p2), axis=1)
+        vy = (p2[:, 1] - p1[:, 1]) / dt
+        vz = (p2[:, 2] - p1[:, 2] + 0.5 * GRAVITY * (dt * dt)) / dt  # x * x: exact on every machine, as pow is not
+    nan = np.full(len(f), np.nan)
+    return (known, np.where(known, t1, nan), np.where(known, p1[:, 1], nan), np.where(known, p1[:, 2], nan),
+            np.where(known, vy, nan), np.where(known, vz, nan))
+
+
+def flight_after_first_bounce(r: Rollout) -> tuple[float, float, float, float, float] | None:
+    """``(t1, y1, z1, vy, vz)`` of the free flight leaving the first bounce, or None
+    (:func:`flights_after_first_bounce` of one rollout)."""
+    known, *values = flights_after_first_bounce(_one(r))
+    if not known[0]:
         return None
-    b1 = r.bounces[0]
-    if r.n_bounces >= 2:
-        t2, p2 = r.bounces[1].time, r.bounces[1].position
-    else:
-        t2, p2 = r.end_time, r.final_position
-    dt = t2 - b1.time
-    if not (dt > 1e-3 and np.all(np.isfinite(p2))):
-        return None
-    vy = (p2[1] - b1.position[1]) / dt
-    vz = (p2[2] - b1.position[2] + 0.5 * GRAVITY * dt**2) / dt
-    return float(b1.time), float(b1.position[1]), float(b1.position[2]), float(vy), float(vz)
+    t1, y1, z1, vy, vz = (float(v[0]) for v in values)
+    return t1, y1, z1, vy, vz
+
+
+def descents(f: Flights, height: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(y, t)``, each (n,): where and when the flight after each first bounce comes down through z = ``height``
+    ((n,) m; None: the first bounce's own height, the table's plane); NaN where it never does."""
+    known, t1, y1, z1, vy, vz = flights_after_first_bounce(f)
+    with np.errstate(invalid="ignore"):
+        disc = vz * vz - 2.0 * GRAVITY * ((z1 if height is None else height) - z1)
+        ok = known & (disc >= 0)
+        dt = (vz + np.sqrt(np.where(ok, disc, 0.0))) / GRAVITY
+    return np.where(ok, y1 + vy * dt, np.nan), np.where(ok, t1 + dt, np.nan)
 
 
 def _descent(r: Rollout, height: float | None) -> tuple[float, float]:
-    """``(y, t)`` where and when the flight after the first bounce comes down through z = ``height``.
-
-    ``height=None`` is the first bounce's own height (the table plane). ``(NaN, NaN)`` if never.
-    """
-    flight = flight_after_first_bounce(r)
-    if flight is None:
-        return math.nan, math.nan
-    t1, y1, z1, vy, vz = flight
-    disc = vz**2 - 2.0 * GRAVITY * ((z1 if height is None else height) - z1)
-    if disc < 0:
-        return math.nan, math.nan
-    dt = (vz + math.sqrt(disc)) / GRAVITY
-    return y1 + vy * dt, t1 + dt
+    y, t = descents(_one(r), None if height is None else np.array([height]))
+    return float(y[0]), float(t[0])
 
 
 def descent_crossing(r: Rollout, height: float) -> float:
@@ -104,57 +170,85 @@ def rim_crossing(r: Rollout, rim_height: float) -> float:
     return descent_crossing(r, float(r.cup_position[2]) + rim_height)
 
 
+#: Why a rollout is left out of a model, by code (0: it is a data point); the texts of the ``*_left_out`` rules.
+_TABLE_FIRST, _NO_RELEASE, _NO_CONTACT, _NOT_TABLE, _LATE_ZERO, _NO_VALUE = 0, 1, 2, 3, 4, 5
+
+
+def _failed(f: Flights) -> np.ndarray:
+    return np.isin(f.status, FAILED) | np.isnan(f.release_time)  # (n,): failed, or never released
+
+
+def table_first_codes(f: Flights) -> np.ndarray:
+    """(n,) int: 0 where the first contact after release was the table, else why not (:func:`table_first_left_out`)."""
+    codes = np.where(f.body[:, 0] != "table", _NOT_TABLE, _TABLE_FIRST)
+    codes = np.where(f.n_bounces < 1, _NO_CONTACT, codes)
+    return np.where(_failed(f), _NO_RELEASE, codes)
+
+
+def _reason(code: int, f: Flights) -> str | None:
+    """The words of ``code`` for the one rollout of ``f``."""
+    if code == _TABLE_FIRST:
+        return None
+    status = str(f.status[0])
+    return {_NO_RELEASE: f"status {status}" if status != "ok" else "never released",
+            _NO_CONTACT: "no contact after release",
+            _NOT_TABLE: f"first contact on the {f.body[0, 0]}, not the table",
+            _LATE_ZERO: "no second bounce within the episode (late_bounce=zero)",
+            _NO_VALUE: "no second bounce to learn from"}[code]
+
+
 def table_first_left_out(r: Rollout) -> str | None:
     """Why ``r``'s first contact after release was not the table, or None when it was."""
-    if r.status in FAILED or not r.released:
-        return f"status {r.status}" if r.status != "ok" else "never released"
-    if r.n_bounces < 1:
-        return "no contact after release"
-    if r.bounces[0].body != "table":
-        return f"first contact on the {r.bounces[0].body}, not the table"
-    return None
+    f = _one(r)
+    return _reason(int(table_first_codes(f)[0]), f)
 
 
 # ---------------------------------------------------------------- forward model
+def model_targets(f: Flights, target: str = "d2", rim_height: float = 0.12,
+                  late_bounce: str = "extrapolate") -> np.ndarray:
+    """(n,): what the forward model learns from each rollout (the module docstring; defined for every rollout)."""
+    late = f.n_bounces < 2  # no second bounce within the episode: a lob too high
+    y_late = descents(f, f.position[:, 0, 2])[0]  # where it would have come down, had the episode gone on
+    value = np.where(late, np.where(np.isfinite(y_late), y_late, 0.0), f.d2)
+    if target == "rim":
+        y_rim = descents(f, f.cup_z + rim_height)[0]
+        value = np.where(np.isfinite(y_rim), y_rim, value)
+    if late_bounce == "zero":
+        value = np.where(late, 0.0, value)
+    first = f.body[:, 0]
+    value = np.where(first == "floor", f.position[:, 0, 1], value)  # flew past the table: where it came down
+    into_cup = np.char.startswith(first.astype(str), "cup")  # straight into (or onto) the cup
+    return np.where(into_cup | _failed(f) | (f.n_bounces < 1), 0.0, value)
+
+
 def model_target(r: Rollout, target: str = "d2", rim_height: float = 0.12, late_bounce: str = "extrapolate") -> float:
-    """What the forward model learns from a rollout (the module docstring; defined for every rollout)."""
-    if r.status in FAILED or not r.released or r.n_bounces < 1:
-        return 0.0
-    first = r.bounces[0].body
-    if first.startswith("cup"):
-        return 0.0  # straight into (or onto) the cup: against the game's rule, steer away like a failure
-    if first == "floor":
-        return float(r.bounces[0].position[1])  # flew past the table: where it came down
-    late = r.n_bounces < 2  # no second bounce within the episode: a lob too high
-    if late and late_bounce == "zero":
-        return 0.0
-    y = rim_crossing(r, rim_height) if target == "rim" else math.nan
-    if math.isfinite(y):
-        return y
-    if late:  # where it would have come down, had the episode gone on
-        y = descent_crossing(r, float(r.bounces[0].position[2]))
-        return y if math.isfinite(y) else 0.0
-    return float(r.d2)
+    """What the forward model learns from a rollout (:func:`model_targets` of one)."""
+    return float(model_targets(_one(r), target, rim_height, late_bounce)[0])
 
 
-def forward_model_left_out(r: Rollout, d2_data: str = "table", target: str = "d2", rim_height: float = 0.12,
-                           late_bounce: str = "extrapolate") -> str | None:
-    """Why ``r`` is not a data point of the forward model, or None when it is one.
+def forward_model_codes(f: Flights, d2_data: str = "table", target: str = "d2", rim_height: float = 0.12,
+                        late_bounce: str = "extrapolate") -> np.ndarray:
+    """(n,) int: 0 where a rollout is a data point of the forward model, else why not
+    (:func:`forward_model_left_out`'s words).
 
     ``d2_data="all"`` (the paper's): every rollout is, failures at their
     :func:`model_target` (mostly 0).  ``"table"``: only throws whose first
     contact was the table and whose value is known.
     """
     if d2_data == "all":
-        return None
-    reason = table_first_left_out(r)
-    if reason is not None:
-        return reason
-    if r.n_bounces < 2 and late_bounce != "extrapolate":
-        return "no second bounce within the episode (late_bounce=zero)"
-    if not math.isfinite(model_target(r, target, rim_height, late_bounce)):
-        return "no second bounce to learn from"
-    return None
+        return np.zeros(len(f), dtype=int)
+    codes = np.where(np.isfinite(model_targets(f, target, rim_height, late_bounce)), _TABLE_FIRST, _NO_VALUE)
+    if late_bounce != "extrapolate":
+        codes = np.where(f.n_bounces < 2, _LATE_ZERO, codes)
+    table = table_first_codes(f)
+    return np.where(table != _TABLE_FIRST, table, codes)
+
+
+def forward_model_left_out(r: Rollout, d2_data: str = "table", target: str = "d2", rim_height: float = 0.12,
+                           late_bounce: str = "extrapolate") -> str | None:
+    """Why ``r`` is not a data point of the forward model, or None when it is one (:func:`forward_model_codes`)."""
+    f = _one(r)
+    return _reason(int(forward_model_codes(f, d2_data, target, rim_height, late_bounce)[0]), f)
 
 
 def in_forward_model(r: Rollout, d2_data: str = "table", target: str = "d2", rim_height: float = 0.12,
@@ -166,7 +260,7 @@ def in_forward_model(r: Rollout, d2_data: str = "table", target: str = "d2", rim
 @dataclass(frozen=True)
 class ForwardTarget:
     """The forward model's target with one learner's settings (its fields of the same names): :func:`model_target`
-    and the rule of its data points."""
+    and the rule of its data points, of one rollout or of many (:class:`Flights`) at once."""
 
     target: str  # "rim" or "d2"
     rim_height: float  # m above the cup position (the rim plane of target="rim")
@@ -183,6 +277,14 @@ class ForwardTarget:
 
     def includes(self, r: Rollout) -> bool:
         return self.left_out(r) is None
+
+    def values(self, f: Flights) -> np.ndarray:
+        """(n,): :meth:`value` of every rollout of ``f``."""
+        return model_targets(f, self.target, self.rim_height, self.late_bounce)
+
+    def included(self, f: Flights) -> np.ndarray:
+        """(n,) bool: :meth:`includes` of every rollout of ``f``."""
+        return forward_model_codes(f, self.d2_data, self.target, self.rim_height, self.late_bounce) == 0
 
 
 # ------------------------------------------------------------------ constraints

@@ -18,22 +18,22 @@ from typing import TypeVar
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["warm_start_subset"]
+__all__ = ["warm_start_rows", "warm_start_subset"]
 
 T = TypeVar("T")
 
 
-def warm_start_subset(rollouts: Sequence[T], target: float, cap: int, in_model: np.ndarray, values: np.ndarray,
-                      X: np.ndarray, scale: np.ndarray) -> list[T]:
-    """The rollouts to fit on for a cup at ``target`` (m), in their order (module docstring).
+def warm_start_rows(target: float, cap: int, in_model: np.ndarray, values: np.ndarray, X: np.ndarray,
+                    scale: np.ndarray) -> np.ndarray:
+    """(k,) the rows to fit on for a cup at ``target`` (m), in order (module docstring).
 
     ``in_model`` (n,) marks the forward model's data points, ``values`` (n,)
     their targets, ``X`` (n, n_params) the parameters, ``scale`` (n_params,)
-    the bounds' widths.  ``cap <= 0`` or ``n <= cap`` keeps every rollout.
+    the bounds' widths.  ``cap <= 0`` or ``n <= cap`` keeps every row.
     """
-    rollouts = list(rollouts)
-    if cap <= 0 or len(rollouts) <= cap:
-        return rollouts
+    n = len(values)
+    if cap <= 0 or n <= cap:
+        return np.arange(n)
     model_rows = np.flatnonzero(in_model)
     other_rows = np.flatnonzero(~in_model)
     n_model = min(len(model_rows), max(cap - len(other_rows), (3 * cap) // 4))
@@ -44,4 +44,10 @@ def warm_start_subset(rollouts: Sequence[T], target: float, cap: int, in_model: 
         anchors = X[chosen] if len(chosen) else X[other_rows[:1]]
         d, _ = cKDTree(anchors).query(X[other_rows])  # (n_other,) distance to the nearest chosen throw
         chosen = np.concatenate([chosen, other_rows[np.argsort(d, kind="stable")[:n_other]]])
-    return [rollouts[i] for i in np.sort(chosen)]
+    return np.sort(chosen)
+
+
+def warm_start_subset(rollouts: Sequence[T], target: float, cap: int, in_model: np.ndarray, values: np.ndarray,
+                      X: np.ndarray, scale: np.ndarray) -> list[T]:
+    """The rollouts at :func:`warm_start_rows`, in their order."""
+    return [rollouts[int(i)] for i in warm_start_rows(target, cap, in_model, values, X, scale)]

@@ -186,10 +186,11 @@ def test_interval_log_probability_invariants(mu, sd, low, high, widen):
     # the point entry point gives the same value (to its arithmetic's last bits: osp_interval's docstring)
     point, _ = interval_log_prob(_Linear(np.zeros(2), mu, np.zeros(2), sd**2), np.zeros(2), 0.0, low, high)
     assert point == pytest.approx(value, rel=1e-12, abs=1e-300)
-    # a wider interval is at least as likely
+    # a wider interval is at least as likely, to the last bits of the arithmetic (widened by 5e-152 it came out
+    # 2 ulp lower: the erf of bounds that differ below their own precision)
     wider = float(log_interval(np.array([mu]), np.array([sd]), None if low is None else low - widen,
                                None if high is None else high + widen)[0])
-    assert wider >= value or value == UNDERFLOW
+    assert wider >= value - 8 * np.finfo(float).eps * abs(value) or value == UNDERFLOW
     # mirrored: P(low < y < high | mu) = P(-high < y < -low | -mu)
     mirrored = float(log_interval(np.array([-mu]), np.array([sd]), None if high is None else -high,
                                   None if low is None else -low)[0])
