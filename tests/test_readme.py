@@ -82,7 +82,7 @@ def test_every_bp_command_the_readme_shows_exists():
     for command in commands:
         words = command.replace(">", " > ").split(">")[0].split()[1:]
         group = [w for w in words[:2] if not w.startswith("-")]
-        if group[:1] in (["store"], ["gp"], ["bench"]):
+        if group[:1] in (["store"], ["gp"], ["bench"], ["plugins"]):
             group = group[:2]
         else:
             group = group[:1]
