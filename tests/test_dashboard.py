@@ -304,3 +304,25 @@ def test_a_live_bp_learn_is_watched_in_headless_chromium(tmp_path, subprocess_en
             if proc is not None and proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGTERM)
                 proc.wait(timeout=30)
+
+
+@pytest.mark.slow
+@pytest.mark.drake
+def test_a_bench_directory_is_compared_per_learner_on_one_plot(tmp_path, subprocess_env):
+    pytest.importorskip("pydrake")
+    out = tmp_path / "bench"
+    res = subprocess.run(["bp", "bench", "run", "--learners", "osp,power", "--trials", "2", "--budget-rollouts", "10",
+                          "--cups", "2.8", "--cups", "3.2", "--workers", "1", "--out", str(out), "--quiet"],
+                         capture_output=True, text=True, env=subprocess_env, timeout=600)
+    assert res.returncode == 0, res.stderr
+    client = TestClient(create_app([tmp_path]))
+    (store,) = client.get("/api/state").json()["stores"]
+    assert store["path"] == str(out / "rollouts.h5") and len(store["runs"]) == 4
+    assert {r["made"] for r in store["runs"]} == {f"bp bench trial {name} #{i}" for name in ("osp", "power")
+                                                  for i in (0, 1)}
+    both = client.get("/api/compare").json()
+    assert both["groups"] == {"osp": 2, "power": 2}
+    names = [t["name"] for t in both["figure"]["data"] if t.get("name")]
+    assert "osp (2 runs)" in names and "power (2 runs)" in names
+    assert client.get("/api/compare", params={"learner": "power"}).json()["groups"] == {"power": 2}
+    assert client.get("/api/compare", params={"cup": "3.2"}).json()["groups"] == {"osp": 1, "power": 1}

@@ -81,7 +81,8 @@ def _how_made(metadata: dict[str, Any]) -> str:
     bench = (metadata.get("extra") or {}).get("bench")
     if bench:
         trial = bench.get("trial") or {}
-        return f"bp bench trial {trial.get('learner', '?')} #{trial.get('index', '?')}"
+        learner = (trial.get("spec") or {}).get("learner") or metadata.get("learner", "?")
+        return f"bp bench trial {learner} #{trial.get('index', '?')}"
     if metadata.get("spec"):
         return "bp learn (its spec stored: bp rerun)"
     return "recorded before runs stored their spec"
