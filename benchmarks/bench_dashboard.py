@@ -9,7 +9,8 @@
 50 ms, and prints, per change of the stored count, the delay from this process seeing it stored to the page
 showing it (median, p90, max).  ``read``: ``read_store`` (the runs table and the comparison's columns) and
 ``run_detail`` of the first run, median of 3.  ``open``: a new ``bp dashboard STORE`` and a page loaded, from
-the page's request to its first run's learning curve drawn and the comparison drawn (median of 3 servers).
+the page's request to the runs table shown, and to its first run's learning curve and the comparison drawn
+(median of 3 servers).
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def live(rollouts: int, poll_ms: int) -> dict:
 def open_page(path: str) -> dict:
     from playwright.sync_api import sync_playwright
 
-    times = []
+    times, tables = [], []
     for _ in range(3):
         dash = subprocess.Popen(["bp", "dashboard", path, "--port", "0"], stderr=subprocess.PIPE, text=True,
                                 start_new_session=True)
@@ -98,6 +99,9 @@ def open_page(path: str) -> dict:
                 page = browser.new_page()
                 t0 = time.monotonic()
                 page.goto(url)
+                page.wait_for_function("document.getElementById('runs').dataset.rollouts !== undefined",
+                                       timeout=60_000)
+                tables.append(time.monotonic() - t0)
                 page.wait_for_function("document.getElementById('curve').dataset.points !== undefined && "
                                        "document.getElementById('compare').dataset.groups !== undefined",
                                        timeout=60_000)
@@ -106,7 +110,8 @@ def open_page(path: str) -> dict:
         finally:
             dash.send_signal(signal.SIGINT)
             dash.wait(timeout=30)
-    return {"store": path, "page_ready_s": float(np.median(times)), "all_s": [round(t, 3) for t in times]}
+    return {"store": path, "runs_table_s": float(np.median(tables)), "page_ready_s": float(np.median(times)),
+            "all_s": [round(t, 3) for t in times]}
 
 
 def read(paths: list[str]) -> list[dict]:
