@@ -101,6 +101,21 @@ def test_the_bands_are_numpys_quantiles_of_the_runs_that_reached_each_rollout(re
         assert np.allclose(np.array(group[key], dtype=float), np.nanpercentile(table, q, axis=0), atol=1e-5)
     firsts = [next((k + 1 for k, x in enumerate(r) if x > 0.9), None) for r in rewards]
     assert group["succeeded_by"] == [np.mean([f is not None and f <= k for f in firsts]) for k in group["k"]]
+    assert group["moves"] == []  # one cup throughout
+
+
+def test_the_comparison_marks_where_a_shifting_cup_moves():
+    data = StoreData(Path("s.h5"))
+    for i, every in enumerate((3, 5)):
+        data.runs.append({"run": f"run-{i:04d}", "learner": "x", "seed": i})
+        cups = 2.0 + 0.1 * (np.arange(12) // every)  # (12,) a new cup every `every` rollouts
+        data.columns[f"run-{i:04d}"] = {"reward": np.full(12, 0.5), "success": np.zeros(12, bool), "cup": cups}
+    (group,) = group_curves([data]).values()
+    assert group["moves"] == [4, 6, 7, 10, 11]  # 1-based: the first throw at each new cup of either run
+    from beerpong_core.dashboard.figures import comparison
+
+    lines = comparison(group_curves([data]))["layout"]["shapes"]
+    assert [line["x0"] for line in lines] == [3.5, 5.5, 6.5, 9.5, 10.5]
 
 
 def test_the_side_view_path_flies_through_release_and_every_bounce():

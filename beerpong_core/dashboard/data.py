@@ -272,7 +272,8 @@ def group_curves(datas: Sequence[StoreData], *, learners: Sequence[str] = (), cu
                  seeds: Sequence[int] = ()) -> dict[str, Any]:
     """The runs of ``datas`` that pass the filters (empty: all), grouped by learner: per rollout k the median
     and quartiles of the reward over the runs that reached k, and the fraction of runs that have succeeded by k
-    (the paper's figures 5 and 6 as bands).  A run's cup for the filter is its first rollout's."""
+    (the paper's figures 5 and 6 as bands), and the rollouts (1-based) that are the first after a move of the
+    cup in some run.  A run's cup for the filter is its first rollout's."""
     groups: dict[str, list[dict[str, np.ndarray]]] = {}
     for data in datas:
         for run in data.runs:
@@ -302,6 +303,8 @@ def group_curves(datas: Sequence[StoreData], *, learners: Sequence[str] = (), cu
             "q25": _rounded(q25), "median": _rounded(median), "q75": _rounded(q75),
             "succeeded_by": np.mean(first[:, None] <= ks[None, :], axis=0).tolist(),
             "first_success": firsts,
+            # the first throws after the cup moved, in any run (a shifting cup: the paper's figure 6's lines)
+            "moves": sorted({int(k) + 1 for c in runs for k in np.flatnonzero(np.diff(c["cup"]) != 0) + 1}),
         }
     return out
 

@@ -148,12 +148,17 @@ def comparison(groups: Mapping[str, Mapping[str, Any]], *, log_x: bool = True) -
                      "line": {"color": colour, "dash": "dot", "shape": "hv"}, "name": f"{name}: succeeded by k",
                      "legendgroup": name,
                      "hovertemplate": f"{name}<br>rollout %{{x}}<br>runs succeeded by then %{{y:.0%}}<extra></extra>"})
-    layout = _layout("runs compared: median reward (band: 25-75 %) and runs that have succeeded by rollout k",
+    moves = sorted({k for g in groups.values() for k in g.get("moves", ())})
+    shapes = [{"type": "line", "xref": "x", "yref": "paper", "x0": k - 0.5, "x1": k - 0.5, "y0": 0.42, "y1": 1,
+               "line": {"color": "#999", "width": 1, "dash": "dot"}} for k in moves]
+    layout = _layout("runs compared: median reward (band: 25-75 %) and runs that have succeeded by rollout k"
+                     + (" (dotted: the cup moves)" if moves else ""),
                      "rollouts", "reward",
                      xaxis={"title": {"text": "rollouts"}, "type": "log" if log_x else "linear", "anchor": "y2"},
                      yaxis={"title": {"text": "reward (median, band 25-75 %)"}, "range": [-0.02, 1.02],
                             "domain": [0.42, 1.0]},
-                     yaxis2={"title": {"text": "succeeded by k"}, "range": [-0.02, 1.02], "domain": [0.0, 0.33]})
+                     yaxis2={"title": {"text": "succeeded by k"}, "range": [-0.02, 1.02], "domain": [0.0, 0.33]},
+                     shapes=shapes)
     return {"data": data, "layout": layout}
 
 
