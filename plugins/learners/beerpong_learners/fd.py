@@ -16,6 +16,15 @@ Choices the paper leaves open:
   print it.
 * A batch whose rewards are all equal (e.g. all 0: no second bounce) has no
   gradient; the mean stays and the next batch explores at the largest sigma.
+
+**Variant** ``step_rule`` (default ``"fixed"``: a step of ``step_size``).
+The paper's sentence reads "sigma = min(30 (1 - r(i)) sigma0, 10 sigma0) ...
+for 20 parameter samples ~ N(theta, sigma^2) and step-size for the
+normalized gradient": ``step_rule="sigma"`` reads it as one sigma for both,
+the normalised step's length being that sigma, computed from this batch's
+estimate ``r0`` of the current policy's reward (so the step shrinks from
+0.1 rad to 0.3 (1 - r) rad as the reward passes 0.67); ``step_size`` is then
+unused.
 """
 
 from __future__ import annotations
@@ -45,9 +54,15 @@ class FiniteDifferenceLearner(BaseLearner):
     n_samples: int = 20
     sigma0: float = 0.01
     step_size: float = 0.05
+    step_rule: str = "fixed"
 
     def __post_init__(self) -> None:
         self._check_positive(n_samples=self.n_samples, sigma0=self.sigma0, step_size=self.step_size)
+        if self.step_rule not in ("fixed", "sigma"):
+            from beerpong_core.errors import ConfigError
+
+            raise ConfigError(f"fd: step_rule must be fixed or sigma, got {self.step_rule!r}",
+                              "use --set step_rule=fixed (the default) or step_rule=sigma")
 
     @property
     def batch_size(self) -> int:
@@ -77,4 +92,5 @@ class FiniteDifferenceLearner(BaseLearner):
         self.reward_estimate_ = r0
         norm = np.linalg.norm(grad)
         if norm > 0:
-            self.theta_ = self.clip(self.theta_ + self.step_size * grad / norm)
+            step = self.step_size if self.step_rule == "fixed" else self.exploration_std()
+            self.theta_ = self.clip(self.theta_ + step * grad / norm)
