@@ -86,11 +86,16 @@ def test_static_bench_writes_store_summary_figures_and_report(tmp_path, subproce
                                                                     for t in s["trials"])
         batch = {"fd": 20, "power": 10, "osp": 1}[name]
         assert all(t["first_policy_success"] is None or t["first_policy_success"] % batch == 0 for t in s["trials"])
+        # and after the last update: what the learner learned (a final success has a first one)
+        assert all(isinstance(t["final_policy_success"], bool) for t in s["trials"])
+        assert s["policy_final_succeeded"] == sum(t["final_policy_success"] for t in s["trials"])
+        assert all(t["first_policy_success"] is not None for t in s["trials"] if t["final_policy_success"])
     assert "after_move" not in summary["learners"]["osp"]  # the cup stays: figure 5, no statistics of moves
     assert json.loads((out / "summary.json").read_text())["learners"] == summary["learners"]
     for png in ("fig5_reward.png", "fig5_success.png", "fig5_first_success.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / png).stat().st_size > 10_000
         assert f"({png})" in (out / "report.md").read_text()
+    assert "| final policy succeeds |" in (out / "report.md").read_text()
     with open_store(out / "rollouts.h5") as store:
         runs = store.runs()
     assert len(runs) == 6 and all(r.closed for r in runs)
@@ -427,3 +432,23 @@ def test_a_third_party_learner_on_a_third_party_scenario_with_figures_report_and
     rerun = bp_with(["rerun", str(out / "rollouts.h5"), "--out", str(tmp_path / "again.h5"), "--json"], root)
     assert rerun.returncode == 0, rerun.stderr
     assert [r["identical"] and r["spec_stored"] for r in json.loads(rerun.stdout)["reruns"]] == [True, True]
+
+
+def test_the_final_policy_is_the_learners_theta_after_its_last_update_thrown_once():
+    """run_trial's final policy: the same trial run again plainly, its theta_ thrown at the end, succeeds alike."""
+    pytest.importorskip("pydrake")
+    import numpy as np
+
+    from beerpong_core.bench.execute import run_trial
+    from beerpong_core.bench.spec import BenchSpec
+    from beerpong_core.experiment import Experiment
+
+    spec = BenchSpec(learners=("power",), trials=2, cups=(2.8, 3.3), seed=4, budgets={"power": {"rollouts": 60}})
+    for trial in spec.trials_list():
+        record = run_trial(trial)
+        exp = Experiment(trial.spec)
+        result = exp.run()
+        assert [r.reward for r, _, _ in record["rows"]] == [r.reward for r in result.rollouts]  # probes change nothing
+        cup = np.asarray(result.rollouts[-1].cup_position, dtype=float)
+        thrown = exp.simulator_.simulate(exp.learner_.theta_.copy(), cup)
+        assert record["policy"]["final_success"] == bool(thrown.success and thrown.safe)

@@ -124,19 +124,21 @@ class _PolicyProbe:
     not counted as a rollout of the run (a simulator's throw leaves no state behind, so the run's rollouts are the
     same).  :attr:`first` is the number of rollouts thrown when it first succeeded (a safe success), the paper's
     "successful movement": for a sampling learner (FD, PoWER) the first successful rollout may be a lucky
-    exploration sample.  When ``theta_`` is the last rollout's parameters (OSP's plans) that rollout says; a policy
-    already thrown at the same cup is not thrown again.  A learner without a ``theta_`` of the policy's shape is not
-    measured (:attr:`measured` False).
+    exploration sample.  :attr:`final` is whether the policy after the last update succeeds (None before one):
+    what the learner learned.  When ``theta_`` is the last rollout's parameters (OSP's plans) that rollout says;
+    a policy already thrown at the same cup is not thrown again.  A learner without a ``theta_`` of the policy's
+    shape is not measured (:attr:`measured` False).
     """
 
     def __init__(self, experiment: Any) -> None:
         self.experiment = experiment
         self.first: int | None = None
+        self.final: bool | None = None
         self.measured = True
         self._thrown: tuple[bytes, bytes, bool] | None = None  # (theta, cup, success) of the last policy thrown
 
     def __call__(self, result: Any) -> bool:
-        if self.first is not None or not self.measured or not result.rollouts:
+        if not self.measured or not result.rollouts:
             return False
         from ..learner import policy_parameters
 
@@ -155,14 +157,15 @@ class _PolicyProbe:
             policy = sim.simulate(np.array(theta, dtype=float), cup.copy())
             ok = bool(policy.success and policy.safe)
             self._thrown = (theta.tobytes(), cup.tobytes(), ok)
-        if ok:
+        self.final = ok
+        if ok and self.first is None:
             self.first = len(result.rollouts)
         return False
 
 
 def run_trial(trial: Trial, progress_topic: str | None = None) -> dict[str, Any]:
     """One trial, start to end; returns ``{"trial", "rows": [(rollout, iteration, sample)], "metadata", "seconds",
-    "policy": {"measured", "first_success"}}``.
+    "policy": {"measured", "first_success", "final_success"}}``.
 
     With ``progress_topic``, every batch is reported as a dask event of that topic as it finishes."""
     from ..experiment import Experiment
@@ -173,7 +176,7 @@ def run_trial(trial: Trial, progress_topic: str | None = None) -> dict[str, Any]
     probe = _PolicyProbe(exp)
     exp.run(writer=recorder, until=probe)
     return {"trial": trial, "rows": recorder.rows, "metadata": exp.metadata(), "seconds": time.perf_counter() - t0,
-            "policy": {"measured": probe.measured, "first_success": probe.first}}
+            "policy": {"measured": probe.measured, "first_success": probe.first, "final_success": probe.final}}
 
 
 def stored_trials(store_path: Path) -> dict[str, str]:

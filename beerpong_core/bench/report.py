@@ -90,7 +90,7 @@ def write_report(summary: dict[str, Any], figures: list[Path], out: Path) -> Pat
                   "column is the success rate of the first throw after a move, in the first and the second half of "
                   "the trials' rollouts.", ""]
     header = ("| learner | trials | succeeded | first success: median (quartiles) | policy succeeded | "
-              "policy's first success: median (quartiles) | final mean reward |")
+              "policy's first success: median (quartiles) | final policy succeeds | final mean reward |")
     if moving:
         header += " first throw after a move: 1st half / 2nd half |"
     columns = header.count("|") - 1
@@ -100,10 +100,11 @@ def write_report(summary: dict[str, Any], figures: list[Path], out: Path) -> Pat
             lines.append(f"| {name} | 0 |" + " - |" * (columns - 2))
             continue
         policy = "-" if s.get("policy_succeeded") is None else str(s["policy_succeeded"])
+        final = "-" if s.get("policy_final_succeeded") is None else str(s["policy_final_succeeded"])
         row = (f"| {name} | {s['trials_done']} | {s['succeeded']} | "
                f"{_quantiles(s['first_success_median'], s['first_success_quartiles'])} | {policy} | "
                f"{_quantiles(s.get('first_policy_success_median'), s.get('first_policy_success_quartiles'))} | "
-               f"{s['final_mean_reward']:.3f} |")
+               f"{final} | {s['final_mean_reward']:.3f} |")
         if moving:
             a = s["after_move"]
             row += f" {_first_throw_rate(a['first_half'])} / {_first_throw_rate(a['second_half'])} |"

@@ -8,6 +8,8 @@ Per learner, whatever the scenario:
   own policy (``theta_`` without exploration noise, after an update) first
   succeeded, None if it did not (``policy_measured`` False: the learner has
   no ``theta_`` to throw);
+* ``final_policy_success``: per trial, whether the learner's policy after its last update succeeds (None when
+  not measured, as in benches stored before it was); ``policy_final_succeeded`` counts them;
 * ``success_fraction``: the fraction of trials that have succeeded by rollout k, k = 1..max;
 * ``reward_mean``, ``reward_q25``, ``reward_q75``: the reward of rollout k over the trials
   that reached k (the paper's figure 5 plots the mean);
@@ -55,6 +57,11 @@ class TrialRecord:
     def first_policy_success(self) -> int | None:
         first = self.policy.get("first_success")
         return None if first is None else int(first)
+
+    @property
+    def final_policy_success(self) -> bool | None:
+        final = self.policy.get("final_success")
+        return None if final is None else bool(final)
 
     @property
     def policy_measured(self) -> bool:
@@ -148,13 +155,17 @@ def summarise(records: list[TrialRecord], spec: BenchSpec) -> dict[str, Any]:
             "trials": [{"index": r.trial.index, "seed": r.trial.seed, "cup": r.trial.cup, "rollouts": len(r.rewards),
                         "first_success": r.first_success, "successes": int(r.successes.sum()),
                         "final_mean_reward": round(float(np.mean(r.rewards[-10:])), 6),
-                        "first_policy_success": r.first_policy_success} for r in mine],
+                        "first_policy_success": r.first_policy_success,
+                        "final_policy_success": r.final_policy_success} for r in mine],
             "succeeded": len(ok),
             "first_success_median": median,
             "first_success_quartiles": quartiles,
             "final_mean_reward": round(float(np.mean([np.mean(r.rewards[-10:]) for r in mine])), 6),
             "policy_measured": measured,
             "policy_succeeded": len(policy_ok) if measured else None,
+            "policy_final_succeeded": (sum(bool(r.final_policy_success) for r in mine)
+                                       if measured and all(r.final_policy_success is not None for r in mine)
+                                       else None),
             "first_policy_success_median": policy_median,
             "first_policy_success_quartiles": policy_quartiles,
             **_curves(mine),
