@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Bounce", "Rollout", "STATUSES", "BODIES", "N_PARAMS", "FIELD_KINDS", "safe_columns"]
+__all__ = ["Bounce", "Rollout", "STATUSES", "BODIES", "N_PARAMS", "FIELD_KINDS", "safe_columns", "SAFE_STATUS",
+           "TORQUE_LIMIT_RATIO"]
 
 #: Number of policy parameters of the paper's DMP policy (3 joints x (goal + 4 weights)).
 N_PARAMS = 15
@@ -38,10 +39,16 @@ STATUSES: Mapping[str, str] = {
 BODIES = ("table", "cup_bottom", "cup_wall", "cup_rim", "floor", "other", "cup_liquid")
 
 
+#: What makes a throw safe (:attr:`Rollout.safe`, :func:`safe_columns`): this status, and no motor asked for more
+#: than this ratio of its torque limit before release.
+SAFE_STATUS = "ok"
+TORQUE_LIMIT_RATIO = 1.0
+
+
 def safe_columns(status: np.ndarray, peak_torque_ratio: np.ndarray) -> np.ndarray:
     """(n,) bool: :attr:`Rollout.safe` of n rollouts from their ``status`` (n,) and ``peak_torque_ratio`` (n,)
-    columns (a store's, say): status ``ok`` and no motor asked for more than its limit (ratio > 1)."""
-    return (np.asarray(status) == "ok") & ~(np.asarray(peak_torque_ratio, dtype=float) > 1.0)
+    columns (a store's, say)."""
+    return (np.asarray(status) == SAFE_STATUS) & ~(np.asarray(peak_torque_ratio, dtype=float) > TORQUE_LIMIT_RATIO)
 
 
 def _frozen_array(value: Any, shape: tuple[int, ...] | None, dtype: Any = np.float64) -> np.ndarray:
@@ -226,13 +233,13 @@ class Rollout:
     @property
     def saturated(self) -> bool:
         """Whether a motor was asked for more than its torque limit before release (False when not measured)."""
-        return self.peak_torque_ratio > 1.0  # the limit safe_columns reads too
+        return self.peak_torque_ratio > TORQUE_LIMIT_RATIO
 
     @property
     def safe(self) -> bool:
         """A throw a real arm can make as asked: status ``ok`` (no joint position or velocity limit hit) and no
-        torque beyond a limit (:func:`safe_columns`).  The benchmarks count only safe successes."""
-        return bool(safe_columns(np.array([self.status]), np.array([self.peak_torque_ratio]))[0])
+        torque beyond a limit (:func:`safe_columns` on columns).  The benchmarks count only safe successes."""
+        return self.status == SAFE_STATUS and not self.saturated
 
     @property
     def released(self) -> bool:
