@@ -88,14 +88,7 @@ class _Simulators:
             for data in cache.all():
                 if data.runs:
                     first = data.runs[0]
-                    detail = cache.detail(data.path, first["run"])
-                    key = _simulator_key(detail["metadata"])
-                    with self._lock:
-                        fresh = key not in self._scenes and key not in self._building
-                        if fresh:
-                            self._building.add(key)
-                    if fresh:
-                        self._build_scene(key, detail["metadata"])
+                    self.scene(cache.detail(data.path, first["run"])["metadata"])  # queued after this warm-up
                     return
 
         self._background.submit(_logged(warm))
